@@ -1,0 +1,34 @@
+# gcode-dem: `make demo` and `make test` do all set-up on a fresh machine (Python 3.11 + pip).
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+
+.PHONY: demo test check bench clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	@mkdir -p out
+	@for d in 1 2 3; do \
+	  $(BIN)/gcode-dem rectangle --dataset $$d -o out/dataset$$d.nc || exit $$?; \
+	  $(BIN)/gcode-dem plot out/dataset$$d.nc -o out/dataset$$d > /dev/null || exit $$?; \
+	done
+	@echo "figures: out/dataset{1,2,3}/*.png"
+
+test: $(STAMP)
+	$(BIN)/python -m pytest
+
+check: $(STAMP)
+	$(BIN)/ruff check gcode_dem tests bench
+	$(BIN)/ruff format --check gcode_dem tests bench
+
+bench: $(STAMP)
+	$(BIN)/python bench/bench.py
+
+clean:
+	rm -rf $(VENV) out .pytest_cache .ruff_cache

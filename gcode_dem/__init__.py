@@ -1,0 +1,33 @@
+"""gcode-dem: thermal history of FDM prints by the discrete element method.
+
+>>> import gcode_dem as gd
+>>> ds = gd.simulate(gd.rectangle(layers=6, rows=25, columns=10))  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+__version__ = "0.1.0"
+
+from .dataset import open_result, save  # noqa: E402
+from .errors import GcodeDemError, OutputError, ParameterError  # noqa: E402
+from .parameters import Parameters  # noqa: E402
+from .simulation import build_model, run_model, simulate  # noqa: E402
+from .toolpath import PAPER_DATASETS, Toolpath, paper_dataset, rectangle, write_gcode  # noqa: E402
+
+__all__ = [
+    "PAPER_DATASETS",
+    "GcodeDemError",
+    "OutputError",
+    "ParameterError",
+    "Parameters",
+    "Toolpath",
+    "__version__",
+    "build_model",
+    "open_result",
+    "paper_dataset",
+    "rectangle",
+    "run_model",
+    "save",
+    "simulate",
+    "write_gcode",
+]

@@ -1,0 +1,131 @@
+"""Lumped-capacitance thermal network of the elements (paper, eqs. 1-7).
+
+Each element is a sphere of radius ``R`` = layer height / 2:
+
+* surface ``A = 4 pi R^2`` (eq. 1), volume ``V = 4/3 pi R^3`` (eq. 2),
+  heat capacity ``C = rho V c_p`` (from eq. 3);
+* each of its six faces has the contact area ``A_c = A / 6`` (eq. 4);
+* conduction through a face has the resistance ``L / (k A_c)`` (eq. 6) with the
+  characteristic length ``L = R / 3`` as printed in eq. 7 (``characteristic_length_ratio``;
+  ``V / A_c`` is really ``2 R``, see ``docs/model.md``).
+
+Between two elements the two half-resistances are averaged (equal elements give eq. 6
+exactly); to the plate the plate's conductivity is used; an exposed face loses
+``h A_c (T - T_amb)`` by free convection, plus optional grey-body radiation.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from .contacts import N_FACES, Contacts
+from .elements import Elements
+from .parameters import Parameters
+
+STEFAN_BOLTZMANN = 5.670374419e-8  # W m-2 K-4 (CODATA 2018, exact)
+
+
+@dataclass(frozen=True, eq=False)
+class Network:
+    """Conductances and capacities; which of them act at a time is the stepper's business.
+
+    Attributes
+    ----------
+    capacity : ndarray, shape (n,)
+        Heat capacity of each element, J/K.
+    first, second : ndarray of int, shape (m,)
+        Contact pairs, ``first < second``.
+    conductance : ndarray, shape (m,)
+        Conductance of each contact, W/K.
+    plate_conductance : ndarray, shape (n,)
+        Conductance to the plate, W/K; 0 for elements off the plate.
+    face_convection : ndarray, shape (n,)
+        ``h A_c`` of one exposed face, W/K.
+    face_radiation : ndarray, shape (n,)
+        ``emissivity sigma A_c`` of one exposed face, W/K^4 (0 with radiation off).
+    n_faces : int
+        Faces per element (6).
+    """
+
+    capacity: np.ndarray
+    first: np.ndarray
+    second: np.ndarray
+    conductance: np.ndarray
+    plate_conductance: np.ndarray
+    face_convection: np.ndarray
+    face_radiation: np.ndarray
+    n_faces: int = N_FACES
+
+    @property
+    def n(self) -> int:
+        return len(self.capacity)
+
+    def conductance_matrix(self) -> sp.csr_array:
+        """Symmetric off-diagonal conductances ``K[i, j] = G_ij``, shape (n, n), W/K."""
+        rows = np.concatenate([self.first, self.second])
+        cols = np.concatenate([self.second, self.first])
+        vals = np.concatenate([self.conductance, self.conductance])
+        return sp.csr_array((vals, (rows, cols)), shape=(self.n, self.n))
+
+    def stability_limit(self, max_temperature: float) -> float:
+        """Largest forward-Euler step that is stable in every activation state, s.
+
+        Gershgorin: the eigenvalues of ``C^-1 (D - K)`` are at most ``2 D_i / C_i`` where
+        ``D_i`` bounds the diagonal (all contacts and the plate conducting, all faces
+        convecting, radiation linearised at ``max_temperature``); Euler is stable for
+        ``dt <= 2 / lambda_max``.
+        """
+        degree = np.bincount(self.first, self.conductance, self.n) + np.bincount(
+            self.second, self.conductance, self.n
+        )
+        diag = (
+            degree
+            + self.plate_conductance
+            + self.n_faces * (self.face_convection + 4 * self.face_radiation * max_temperature**3)
+        )
+        with np.errstate(divide="ignore"):
+            limits = np.where(diag > 0, self.capacity / diag, np.inf)
+        return float(limits.min()) if self.n else math.inf
+
+
+def build_network(elements: Elements, contacts: Contacts, params: Parameters) -> Network:
+    """Conductances and capacities of the paper's sphere elements.
+
+    Parameters
+    ----------
+    elements : Elements
+    contacts : Contacts
+    params : Parameters
+
+    Returns
+    -------
+    Network
+    """
+    radius = elements.height / 2
+    area = 4 * math.pi * radius**2  # eq. 1
+    volume = 4.0 / 3.0 * math.pi * radius**3  # eq. 2
+    capacity = params.density * volume * params.specific_heat  # eq. 3
+    contact_area = params.contact_area_fraction * area  # eq. 4
+    length = params.characteristic_length_ratio * radius  # eq. 7
+    half_resistance = length / (params.conductivity * contact_area)  # eq. 6
+    i, j = contacts.first, contacts.second
+    conductance = 2.0 / (half_resistance[i] + half_resistance[j])
+    plate = np.where(contacts.plate, params.plate_conductivity * contact_area / length, 0.0)
+    radiation = (
+        params.emissivity * STEFAN_BOLTZMANN * contact_area
+        if params.radiation
+        else np.zeros_like(capacity)
+    )
+    return Network(
+        capacity=capacity,
+        first=i,
+        second=j,
+        conductance=conductance,
+        plate_conductance=plate,
+        face_convection=params.convection_coefficient * contact_area,
+        face_radiation=radiation,
+    )

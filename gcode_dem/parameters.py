@@ -1,0 +1,267 @@
+"""Model and run parameters: one frozen dataclass, the paper's Table 1 as defaults.
+
+Vary a run with :func:`dataclasses.replace`, :meth:`Parameters.with_overrides` (``--set``)
+or :meth:`Parameters.from_toml` (``--config``). Every value is SI; :data:`UNITS` names the unit
+of each field and travels with the results as NetCDF attributes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+from .errors import ParameterError
+
+#: Unit of every parameter (UDUNITS spelling, as written into the NetCDF attributes).
+UNITS: dict[str, str] = {
+    "extruder_speed": "m s-1",
+    "layer_height": "m",
+    "deposition_temperature": "K",
+    "ambient_temperature": "K",
+    "specific_heat": "J kg-1 K-1",
+    "density": "kg m-3",
+    "plate_temperature": "K",
+    "plate_cooling_rate": "K s-1",
+    "conductivity": "W m-1 K-1",
+    "plate_conductivity": "W m-1 K-1",
+    "convection_coefficient": "W m-2 K-1",
+    "radiation": "1",
+    "emissivity": "1",
+    "characteristic_length_ratio": "1",
+    "contact_area_fraction": "1",
+    "contact_tolerance": "1",
+    "filament_diameter": "m",
+    "time_step": "s",
+    "output_interval_printing": "s",
+    "output_interval_cooling": "s",
+    "cooldown": "s",
+    "minimum_cooldown": "s",
+}
+
+
+@dataclass(frozen=True)
+class Parameters:
+    """Everything a simulation needs besides the toolpath.
+
+    Defaults marked *Table 1* are the paper's process parameters and PLA properties
+    (Table 1 of "Discrete Element Modeling of Fused Deposition Modeling Process");
+    the others are documented in ``docs/model.md``.
+    """
+
+    # --- Table 1 ---
+    extruder_speed: float = 0.05
+    """Nozzle speed while extruding, m/s (Table 1)."""
+    layer_height: float = 0.0004
+    """Layer height of generated parts; element spacing and sphere diameter, m (Table 1)."""
+    deposition_temperature: float = 493.0
+    """Temperature of an element when it is laid down (extruder temperature), K (Table 1)."""
+    ambient_temperature: float = 298.0
+    """Air temperature, K (Table 1)."""
+    specific_heat: float = 1800.0
+    """Specific heat capacity of PLA, J/(kg K) (Table 1)."""
+    density: float = 1240.0
+    """Density of PLA, kg/m^3 (Table 1)."""
+    plate_temperature: float = 333.0
+    """Build plate temperature while printing, K (Table 1)."""
+    plate_cooling_rate: float = 0.08334
+    """Rate at which the plate cools towards ambient once the print is done, K/s (Table 1)."""
+    conductivity: float = 0.13
+    """Thermal conductivity of PLA, W/(m K) (Table 1)."""
+    plate_conductivity: float = 0.8
+    """Thermal conductivity of the glass build plate, W/(m K) (Table 1)."""
+
+    # --- model choices the paper leaves open (docs/model.md) ---
+    convection_coefficient: float = 13.0
+    """Free-convection coefficient on exposed faces, W/(m^2 K). Not given by the paper;
+    13 lies in the usual 5-25 range for free convection in still air and, with eq. 7's
+    L = R/3, keeps all three of the paper's datasets within its stated spans
+    (docs/model.md)."""
+    radiation: bool = False
+    """Add grey-body radiation from exposed faces (off in the paper)."""
+    emissivity: float = 0.92
+    """Emissivity of PLA when ``radiation`` is on."""
+    characteristic_length_ratio: float = 1.0 / 3.0
+    """Conduction length over sphere radius, L/R (eq. 7 prints L = R/3; V/A_contact is 2R)."""
+    contact_area_fraction: float = 1.0 / 6.0
+    """Contact area of one face over the sphere's surface (eq. 4)."""
+    contact_tolerance: float = 0.25
+    """Relative slack on centre distances when deciding that two elements touch."""
+    filament_diameter: float = 1.75e-3
+    """Filament diameter that converts G-code E (filament length) to volume, m."""
+
+    # --- numerics and output ---
+    time_step: float | None = None
+    """Largest forward-Euler step, s. ``None``: the deposition interval (spacing / speed),
+    capped at the stability limit."""
+    output_interval_printing: float = 0.1
+    """Spacing of saved frames while printing, s."""
+    output_interval_cooling: float = 1.0
+    """Spacing of saved frames after the last deposition, s."""
+    cooldown: float | None = None
+    """Time simulated after the last deposition, s. ``None``: until the plate is at ambient."""
+    minimum_cooldown: float = 60.0
+    """Cooldown used by default when the plate needs no cooling (plate at ambient), s."""
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    # ------------------------------------------------------------------ checks
+    def validate(self) -> None:
+        """Raise :class:`ParameterError` naming the first parameter out of range."""
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if value is None:
+                if f.name not in ("time_step", "cooldown"):
+                    raise ParameterError(f.name, "must not be empty")
+                continue
+            if f.name == "radiation":
+                if not isinstance(value, bool):
+                    raise ParameterError(f.name, f"must be true or false, got {value!r}")
+                continue
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise ParameterError(f.name, f"must be a number, got {value!r}")
+            if not math.isfinite(value):
+                raise ParameterError(f.name, f"must be finite, got {value!r}")
+        positive = (
+            "extruder_speed",
+            "layer_height",
+            "deposition_temperature",
+            "ambient_temperature",
+            "specific_heat",
+            "density",
+            "plate_temperature",
+            "conductivity",
+            "plate_conductivity",
+            "characteristic_length_ratio",
+            "contact_area_fraction",
+            "output_interval_printing",
+            "output_interval_cooling",
+            "minimum_cooldown",
+            "filament_diameter",
+        )
+        for name in positive:
+            if getattr(self, name) <= 0:
+                raise ParameterError(
+                    name, f"must be positive, got {getattr(self, name)!r} {UNITS[name]}"
+                )
+        for name in ("plate_cooling_rate", "convection_coefficient"):
+            if getattr(self, name) < 0:
+                raise ParameterError(name, f"must not be negative, got {getattr(self, name)!r}")
+        if self.time_step is not None and self.time_step <= 0:
+            raise ParameterError("time_step", f"must be positive, got {self.time_step!r} s")
+        if self.cooldown is not None and self.cooldown < 0:
+            raise ParameterError("cooldown", f"must not be negative, got {self.cooldown!r} s")
+        if self.deposition_temperature <= self.ambient_temperature:
+            raise ParameterError(
+                "deposition_temperature",
+                f"{self.deposition_temperature!r} K is not above the ambient temperature "
+                f"{self.ambient_temperature!r} K",
+            )
+        if not 0 <= self.emissivity <= 1:
+            raise ParameterError("emissivity", f"must lie in [0, 1], got {self.emissivity!r}")
+        if self.contact_area_fraction > 1:
+            raise ParameterError("contact_area_fraction", "must not exceed 1")
+        if not 0 <= self.contact_tolerance < 0.41:
+            # 0.41: beyond sqrt(2) - 1 diagonal neighbours of a cubic packing would touch
+            raise ParameterError("contact_tolerance", "must lie in [0, 0.41)")
+        if (
+            self.plate_cooling_rate == 0
+            and self.plate_temperature != self.ambient_temperature
+            and self.cooldown is None
+        ):
+            raise ParameterError(
+                "cooldown",
+                "plate_cooling_rate is 0, so the plate never reaches ambient: give a cooldown",
+            )
+
+    # ------------------------------------------------------------- derived
+    def plate_cooling_duration(self) -> float:
+        """Seconds the plate needs after the print to reach ambient."""
+        gap = abs(self.plate_temperature - self.ambient_temperature)
+        if gap == 0:
+            return 0.0
+        return gap / self.plate_cooling_rate if self.plate_cooling_rate > 0 else math.inf
+
+    def cooldown_duration(self) -> float:
+        """Seconds simulated after the last deposition."""
+        if self.cooldown is not None:
+            return float(self.cooldown)
+        duration = self.plate_cooling_duration()
+        return duration if duration > 0 else self.minimum_cooldown
+
+    def as_attrs(self) -> dict[str, Any]:
+        """NetCDF-safe attributes: each value and ``<name>_units``; ``None`` as ``"auto"``."""
+        attrs: dict[str, Any] = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if value is None:
+                value = "auto"
+            elif isinstance(value, bool):
+                value = int(value)
+            attrs[f.name] = value
+            attrs[f"{f.name}_units"] = UNITS[f.name]
+        return attrs
+
+    # ------------------------------------------------------------- loading
+    def with_overrides(self, overrides: dict[str, Any]) -> Parameters:
+        """A copy with ``overrides`` applied; values may be strings (``--set name=value``)."""
+        known = {f.name for f in fields(self)}
+        changes: dict[str, Any] = {}
+        for name, value in overrides.items():
+            if name not in known:
+                raise ParameterError(name, f"unknown parameter (known: {', '.join(sorted(known))})")
+            changes[name] = _coerce(name, value)
+        return dataclasses.replace(self, **changes)
+
+    @classmethod
+    def from_toml(cls, path: str | Path, base: Parameters | None = None) -> Parameters:
+        """Read parameters from a TOML file: top-level keys or a ``[parameters]`` table."""
+        path = Path(path)
+        try:
+            with path.open("rb") as fh:
+                data = tomllib.load(fh)
+        except FileNotFoundError:
+            raise ParameterError("config", f"{path}: no such file") from None
+        except OSError as exc:
+            raise ParameterError("config", f"{path}: {exc.strerror}") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ParameterError("config", f"{path}: malformed TOML: {exc}") from None
+        table = data.get("parameters", data)
+        if not isinstance(table, dict):
+            raise ParameterError("config", f"{path}: [parameters] must be a table")
+        return (base or cls()).with_overrides(table)
+
+
+def parse_assignment(text: str) -> tuple[str, str]:
+    """Split ``name=value`` from the command line."""
+    name, sep, value = text.partition("=")
+    if not sep or not name.strip():
+        raise ParameterError(text, "expected name=value")
+    return name.strip(), value.strip()
+
+
+def _coerce(name: str, value: Any) -> Any:
+    """Turn a TOML or command-line value into the parameter's type."""
+    if not isinstance(value, str):
+        if name == "radiation" or isinstance(value, bool) or value is None:
+            return value
+        if isinstance(value, int | float):
+            return float(value)
+        raise ParameterError(name, f"must be a number, got {value!r}")
+    text = value.strip().lower()
+    if text in ("none", "auto", ""):
+        return None
+    if name == "radiation":
+        if text in ("true", "yes", "on", "1"):
+            return True
+        if text in ("false", "no", "off", "0"):
+            return False
+        raise ParameterError(name, f"must be true or false, got {value!r}")
+    try:
+        return float(text)
+    except ValueError:
+        raise ParameterError(name, f"must be a number, got {value!r}") from None

@@ -1,0 +1,146 @@
+"""Figures of a result (matplotlib, imported only here)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from .atomic import atomic_path
+from .errors import GcodeDemError, OutputError
+
+if TYPE_CHECKING:
+    import xarray as xr
+
+
+def _pyplot():
+    try:
+        import matplotlib
+    except ImportError:
+        raise GcodeDemError("plotting needs matplotlib: pip install 'gcode-dem[plot]'") from None
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def instants(ds: xr.Dataset) -> list[tuple[str, float]]:
+    """The paper's six instants saved in ``ds`` as (name, time) pairs."""
+    names = str(ds.attrs.get("instant_names", "")).split("; ")
+    times = np.atleast_1d(ds.attrs.get("instant_times", []))
+    if len(names) != len(times) or not len(times):
+        raise GcodeDemError("result has no instant_times attribute; not a gcode-dem result?")
+    return list(zip(names, (float(t) for t in times), strict=True))
+
+
+def telling_elements(ds: xr.Dataset) -> dict[str, int]:
+    """First, middle and last element, and an edge and an interior one of the middle layer."""
+    n = ds.sizes["element"]
+    layer = ds["layer"].values
+    x, y = ds["x"].values, ds["y"].values
+    mid_layer = int(np.median(layer))
+    in_layer = np.flatnonzero(layer == mid_layer)
+    # distance to the layer's bounding box: 0 on its edge, largest deep inside
+    xs, ys = x[in_layer], y[in_layer]
+    depth = np.minimum.reduce([xs - xs.min(), xs.max() - xs, ys - ys.min(), ys.max() - ys])
+    on_edge = in_layer[depth <= depth.min() + 1e-12]
+    return {
+        "first": 0,
+        "middle": (n + 1) // 2 - 1,
+        "last": n - 1,
+        f"edge (layer {mid_layer})": int(on_edge[len(on_edge) // 2]),
+        f"interior (layer {mid_layer})": int(in_layer[np.argmax(depth)]),
+    }
+
+
+def plot_result(ds: xr.Dataset, directory: Path) -> list[Path]:
+    """Write ``profiles.png``, ``map3d.png`` and ``histories.png`` into ``directory``."""
+    plt = _pyplot()
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"{directory}: cannot create directory ({exc.strerror})") from None
+    figures = {
+        "profiles.png": _profiles(plt, ds),
+        "map3d.png": _maps(plt, ds),
+        "histories.png": _histories(plt, ds),
+    }
+    paths = []
+    for name, fig in figures.items():
+        path = directory / name
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=110, format="png")
+        plt.close(fig)
+        paths.append(path)
+    return paths
+
+
+def _frame(ds: xr.Dataset, t: float) -> np.ndarray:
+    return ds["temperature"].sel(time=t, method="nearest").values
+
+
+def _profiles(plt, ds: xr.Dataset):
+    """Temperature against element number at the six instants (paper Figs. 4-9)."""
+    number = ds["element"].values + 1
+    fig, axes = plt.subplots(2, 3, figsize=(15, 8), constrained_layout=True)
+    for ax, (name, t) in zip(axes.flat, instants(ds), strict=True):
+        temp = _frame(ds, t)
+        printed = np.isfinite(temp)
+        ax.plot(number[printed], temp[printed], ".", ms=2, color="tab:red", label="printed")
+        if (~printed).any():
+            ax.axvspan(
+                number[~printed].min() - 0.5,
+                number[~printed].max() + 0.5,
+                color="0.85",
+                label="not yet printed",
+            )
+        span = np.nanmax(temp) - np.nanmin(temp)
+        ax.set_title(f"{name}: t = {t:.2f} s, span {span:.2f} K")
+        ax.set_xlabel("element number (deposition order)")
+        ax.set_ylabel("temperature (K)")
+        ax.set_xlim(0.5, number[-1] + 0.5)
+        ax.legend(loc="best", fontsize="small")
+    fig.suptitle(f"Element temperatures — {ds.attrs.get('source', '')}")
+    return fig
+
+
+def _maps(plt, ds: xr.Dataset):
+    """3D scatter of element centres coloured by temperature at the six instants."""
+    mm = 1e3
+    x, y, z = (ds[c].values * mm for c in ("x", "y", "z"))
+    fig = plt.figure(figsize=(16, 9), constrained_layout=True)
+    for k, (name, t) in enumerate(instants(ds)):
+        ax = fig.add_subplot(2, 3, k + 1, projection="3d")
+        temp = _frame(ds, t)
+        printed = np.isfinite(temp)
+        ax.scatter(x[~printed], y[~printed], z[~printed], s=2, c="0.8", alpha=0.3)
+        sc = ax.scatter(x[printed], y[printed], z[printed], s=6, c=temp[printed], cmap="inferno")
+        fig.colorbar(sc, ax=ax, shrink=0.6, label="temperature (K)")
+        ax.set_title(f"{name}: t = {t:.2f} s")
+        ax.set_xlabel("x (mm)")
+        ax.set_ylabel("y (mm)")
+        ax.set_zlabel("z (mm)")
+        ax.set_box_aspect((np.ptp(x) or 1, np.ptp(y) or 1, np.ptp(z) or 1))
+    fig.suptitle("Element centres coloured by temperature (grey: not yet printed)")
+    return fig
+
+
+def _histories(plt, ds: xr.Dataset):
+    """Temperature histories of a few telling elements, whole run and printing phase."""
+    picks = telling_elements(ds)
+    time = ds["time"].values
+    print_end = float(ds.attrs["print_end_time"])
+    fig, (ax_all, ax_print) = plt.subplots(1, 2, figsize=(14, 5), constrained_layout=True)
+    for ax, until in ((ax_all, time[-1]), (ax_print, print_end)):
+        sel = time <= until + 1e-9
+        for label, e in picks.items():
+            ax.plot(time[sel], ds["temperature"].values[sel, e], label=f"{label}: #{e + 1}")
+        ax.plot(time[sel], ds["plate_temperature"].values[sel], "k--", label="plate")
+        ax.axvline(print_end, color="0.5", lw=0.8)
+        ax.set_xlabel("time since first deposition (s)")
+        ax.set_ylabel("temperature (K)")
+    ax_all.set_title("whole run (vertical line: print end)")
+    ax_print.set_title("while printing")
+    ax_print.legend(fontsize="small")
+    return fig

@@ -1,0 +1,175 @@
+"""The pipeline: toolpath -> elements -> contacts -> network -> stepper -> Dataset."""
+
+from __future__ import annotations
+
+import time as _time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from . import __version__
+from .contacts import Contacts, find_contacts
+from .dataset import MemorySink, build_dataset
+from .elements import Elements, place_elements
+from .errors import GcodeDemError
+from .network import Network, build_network
+from .parameters import Parameters
+from .stepper import INSTANT_NAMES, EnergyBalance, Schedule, choose_time_step, make_schedule, run
+from .toolpath import Toolpath, check_toolpath
+
+if TYPE_CHECKING:
+    import xarray as xr
+
+
+@dataclass(frozen=True, eq=False)
+class Model:
+    """Everything the stepper needs, built from a toolpath and parameters."""
+
+    toolpath: Toolpath
+    params: Parameters
+    elements: Elements
+    contacts: Contacts
+    network: Network
+    deposition_time: np.ndarray  # (n,) s from the first deposition
+    deposition_temperature: np.ndarray  # (n,) K
+    schedule: Schedule
+    time_step: float
+
+
+def build_model(toolpath: Toolpath, params: Parameters | None = None) -> Model:
+    """Place elements, find contacts, build the network and the schedule."""
+    params = params or Parameters()
+    check_toolpath(toolpath)
+    elements = place_elements(toolpath)
+    contacts = find_contacts(elements, params.contact_tolerance)
+    network = build_network(elements, contacts, params)
+    dep_temp = np.where(
+        np.isfinite(elements.deposition_temperature),
+        elements.deposition_temperature,
+        params.deposition_temperature,
+    )
+    if np.any(dep_temp <= params.ambient_temperature):
+        raise GcodeDemError(
+            f"{toolpath.source}: deposition temperature {dep_temp.min():g} K is not above "
+            f"ambient {params.ambient_temperature:g} K"
+        )
+    rel_time = elements.deposition_time - elements.deposition_time[0]
+    schedule = make_schedule(rel_time, params)
+    # nominal deposition interval: element spacing over nozzle speed (median over elements)
+    move_speed = _element_speed(toolpath, elements)
+    nominal = float(np.median(elements.spacing / move_speed))
+    dt = choose_time_step(network, nominal, float(dep_temp.max()), params)
+    return Model(toolpath, params, elements, contacts, network, rel_time, dep_temp, schedule, dt)
+
+
+def _element_speed(toolpath: Toolpath, elements: Elements) -> np.ndarray:
+    """Nozzle speed at each element, m/s, from the toolpath's timing."""
+    durations = np.diff(toolpath.time)
+    lengths = toolpath.move_length
+    with np.errstate(divide="ignore", invalid="ignore"):
+        speed = np.where(durations > 0, lengths / durations, np.inf)
+    ext = np.flatnonzero(toolpath.extruding)
+    # each element's move: same lookup as place_elements, by road order of extruding moves
+    # (speed along a road is what matters; use the road's median to stay robust)
+    road_speed = np.bincount(toolpath.road[ext], weights=speed[ext]) / np.bincount(
+        toolpath.road[ext]
+    )
+    return road_speed[elements.road]
+
+
+def simulate(
+    source: Toolpath,
+    params: Parameters | None = None,
+    *,
+    progress: Callable[[float], None] | None = None,
+) -> xr.Dataset:
+    """Simulate the thermal history of a print.
+
+    Parameters
+    ----------
+    source : Toolpath
+        From :func:`gcode_dem.rectangle` or :func:`gcode_dem.paper_dataset`.
+    params : Parameters, optional
+        Table 1 of the paper by default.
+    progress : callable, optional
+        Called with the simulated time (s) after each event.
+
+    Returns
+    -------
+    xarray.Dataset
+        See :mod:`gcode_dem.dataset` for the layout.
+    """
+    if not isinstance(source, Toolpath):
+        raise GcodeDemError(f"cannot simulate a {type(source).__name__}; give a Toolpath")
+    model = build_model(source, params)
+    return run_model(model, progress=progress)
+
+
+def run_model(model: Model, progress: Callable[[float], None] | None = None) -> xr.Dataset:
+    """Step a built model and assemble its Dataset."""
+    sink = MemorySink()
+    start = _time.perf_counter()
+    energy, steps = run(
+        model.network,
+        model.deposition_time,
+        model.deposition_temperature,
+        model.schedule,
+        model.params,
+        model.time_step,
+        sink,
+        progress,
+    )
+    wall = _time.perf_counter() - start
+    return _to_dataset(model, sink, energy, steps, wall)
+
+
+def _to_dataset(
+    model: Model, sink: MemorySink, energy: EnergyBalance, steps: int, wall: float
+) -> xr.Dataset:
+    el = model.elements
+    coords = {
+        "x": (el.position[:, 0], "m", "element centre x"),
+        "y": (el.position[:, 1], "m", "element centre y"),
+        "z": (el.position[:, 2], "m", "element centre z"),
+        "layer": (el.layer.astype(np.int32), "1", "layer (1 = on the plate)"),
+        "deposition_time": (
+            model.deposition_time,
+            "s",
+            "deposition time since the first deposition",
+        ),
+        "road": (el.road.astype(np.int64), "1", "index of the continuous extrusion (road)"),
+        "deposition_temperature": (model.deposition_temperature, "K", "temperature at deposition"),
+    }
+    attrs = dict(model.params.as_attrs())
+    attrs.update(
+        {
+            "title": "gcode-dem thermal history",
+            "source": model.toolpath.source,
+            "gcode_dem_version": __version__,
+            "Conventions": "CF-1.8",
+            "print_end_time": model.schedule.print_end,
+            "print_end_time_units": "s",
+            "end_time": model.schedule.end,
+            "time_step_used": model.time_step,
+            "time_step_used_units": "s",
+            "n_steps": steps,
+            "stepping_wall_time": wall,
+            "stepping_wall_time_units": "s",
+            "instant_times": model.schedule.instants,
+            "instant_names": "; ".join(INSTANT_NAMES),
+            "n_contacts": len(model.contacts),
+            "n_plate_contacts": int(model.contacts.plate.sum()),
+            "energy_deposited": energy.deposited,
+            "energy_stored": energy.stored,
+            "energy_lost_to_air": energy.lost_to_air,
+            "energy_from_plate": energy.from_plate,
+            "energy_units": "J",
+            "energy_balance_relative_error": energy.relative_error,
+            "warnings": "; ".join(model.toolpath.warnings),
+        }
+    )
+    for key, value in model.toolpath.metadata.items():
+        attrs[f"toolpath_{key}"] = value
+    return build_dataset(sink, coords, attrs)

@@ -1,0 +1,378 @@
+"""Forward-Euler time stepping of the network as elements appear (paper, eqs. 8-9).
+
+Elements are activated in deposition order, each at its deposition time and temperature.
+Between events (depositions, saved frames, the plate reaching ambient, the end) the time
+is cut into equal steps no longer than ``dt_max``, so every event lands exactly.
+
+State lives in full-length vectors; an element that is not yet deposited has temperature
+0 and weight 0, so it neither changes nor feeds its neighbours. A face is exposed
+(convection, optional radiation) until the neighbour it faces is deposited; then it
+conducts. After the last deposition the network is fixed and linear, and each step is
+one sparse product ``T <- A T + b(t)``.
+
+The energy balance ``stored + lost to air - gained from plate = deposited`` is tracked
+with the very fluxes of each step, so it closes to round-off.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+import scipy.sparse as sp
+
+from .errors import ParameterError
+from .network import Network
+from .parameters import Parameters
+
+#: Times closer than this are one event, s.
+EVENT_RESOLUTION = 1e-9
+#: Bound on the (steps x elements) forcing block built per chunk of the cooldown.
+_FORCING_BLOCK = 4_000_000
+
+INSTANT_NAMES: tuple[str, ...] = (
+    "print midpoint",
+    "print end",
+    "1/4 of cooling",
+    "1/2 of cooling",
+    "3/4 of cooling",
+    "end",
+)
+
+
+class FrameSink(Protocol):
+    """Receives saved frames in time order."""
+
+    def write(self, time: float, temperature: np.ndarray, plate_temperature: float) -> None:
+        """``temperature`` has shape (n,), K, NaN for elements not yet deposited."""
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """When things happen, s from the first deposition."""
+
+    print_end: float
+    end: float
+    output_times: np.ndarray
+    instants: np.ndarray  # shape (6,), see INSTANT_NAMES
+
+    @property
+    def cooldown(self) -> float:
+        return self.end - self.print_end
+
+
+@dataclass(frozen=True)
+class EnergyBalance:
+    """Energies relative to ambient, J."""
+
+    deposited: float
+    stored: float
+    lost_to_air: float
+    from_plate: float
+
+    @property
+    def relative_error(self) -> float:
+        residual = self.stored + self.lost_to_air - self.from_plate - self.deposited
+        return abs(residual) / abs(self.deposited) if self.deposited else 0.0
+
+
+def plate_temperature(t: np.ndarray | float, print_end: float, params: Parameters) -> np.ndarray:
+    """Plate temperature at times ``t`` (s from first deposition), K.
+
+    Held at ``plate_temperature`` while printing; afterwards it moves towards ambient at
+    ``plate_cooling_rate`` and stays there.
+    """
+    t = np.asarray(t, dtype=float)
+    gap = params.plate_temperature - params.ambient_temperature
+    elapsed = np.clip(t - print_end, 0.0, None)
+    change = np.minimum(params.plate_cooling_rate * elapsed, abs(gap))
+    return params.plate_temperature - math.copysign(1.0, gap) * change
+
+
+def make_schedule(deposition_time: np.ndarray, params: Parameters) -> Schedule:
+    """Saved frames and the paper's six instants.
+
+    Parameters
+    ----------
+    deposition_time : ndarray, shape (n,)
+        Sorted, s from the first deposition.
+    params : Parameters
+        ``output_interval_printing``, ``output_interval_cooling``, ``cooldown``.
+
+    The six instants are the print midpoint (deposition of element ``ceil(n/2)``, as the
+    paper's 750th of 1500), the print end, 1/4, 1/2 and 3/4 of the cooldown, and the end.
+    """
+    n = len(deposition_time)
+    print_end = float(deposition_time[-1])
+    end = print_end + params.cooldown_duration()
+    midpoint = float(deposition_time[(n + 1) // 2 - 1])
+    cool = end - print_end
+    instants = np.array(
+        [
+            midpoint,
+            print_end,
+            print_end + cool / 4,
+            print_end + cool / 2,
+            print_end + 3 * cool / 4,
+            end,
+        ]
+    )
+    printing = np.arange(0.0, print_end, params.output_interval_printing)
+    cooling = print_end + np.arange(0.0, cool, params.output_interval_cooling)
+    times = np.concatenate([printing, cooling, instants])
+    return Schedule(print_end, end, _merge_times(times), instants)
+
+
+def _merge_times(times: np.ndarray) -> np.ndarray:
+    times = np.unique(times)
+    keep = np.concatenate([[True], np.diff(times) > EVENT_RESOLUTION])
+    return times[keep]
+
+
+def choose_time_step(
+    network: Network,
+    nominal_interval: float,
+    max_temperature: float,
+    params: Parameters,
+) -> float:
+    """The largest step the stepper may take, s.
+
+    ``params.time_step`` if set (refused above the stability limit), else the nominal
+    deposition interval capped at the stability limit.
+    """
+    limit = network.stability_limit(max_temperature)
+    if params.time_step is not None:
+        if params.time_step > limit:
+            raise ParameterError(
+                "time_step",
+                f"{params.time_step:g} s is above the forward-Euler stability limit "
+                f"{limit:.4g} s of this part",
+            )
+        return float(params.time_step)
+    return float(min(nominal_interval, limit))
+
+
+def run(
+    network: Network,
+    deposition_time: np.ndarray,
+    deposition_temperature: np.ndarray,
+    schedule: Schedule,
+    params: Parameters,
+    dt_max: float,
+    sink: FrameSink,
+    progress: Callable[[float], None] | None = None,
+) -> tuple[EnergyBalance, int]:
+    """Step the network from the first deposition to ``schedule.end``.
+
+    Parameters
+    ----------
+    network : Network
+    deposition_time : ndarray, shape (n,)
+        Sorted, s from the first deposition.
+    deposition_temperature : ndarray, shape (n,)
+        K.
+    schedule : Schedule
+    params : Parameters
+    dt_max : float
+        Largest step, s.
+    sink : FrameSink
+        Gets every frame of ``schedule.output_times``.
+    progress : callable, optional
+        Called with the simulated time after each event.
+
+    Returns
+    -------
+    EnergyBalance, int
+        The energy balance and the number of steps taken.
+    """
+    n = network.n
+    t_amb = params.ambient_temperature
+    t_plate_print = params.plate_temperature
+    eps = EVENT_RESOLUTION
+
+    cooling_done = schedule.print_end + params.plate_cooling_duration()
+    gap = params.plate_temperature - t_amb
+    plate_slope = -math.copysign(params.plate_cooling_rate, gap) if gap else 0.0
+    extra = [cooling_done] if cooling_done < schedule.end else []
+    times = _merge_times(
+        np.concatenate(
+            [deposition_time, schedule.output_times, [schedule.print_end, schedule.end], extra]
+        )
+    )
+    ev_of_elem = np.searchsorted(times, deposition_time - eps, side="left")
+    group = np.searchsorted(ev_of_elem, np.arange(len(times) + 1), side="left")
+    is_output = np.zeros(len(times), bool)
+    is_output[np.searchsorted(times, schedule.output_times - eps, side="left")] = True
+
+    # contacts grouped by their later element: they form when it is deposited
+    by_second = np.argsort(network.second, kind="stable")
+    second_ptr = np.searchsorted(network.second[by_second], np.arange(n + 1), side="left")
+    c_first = network.first[by_second]
+    c_second = network.second[by_second]
+    c_g = network.conductance[by_second]
+
+    K = network.conductance_matrix()
+    hA = network.face_convection
+    rad_face = network.face_radiation
+    use_radiation = bool(np.any(rad_face > 0))
+    inv_c = 1.0 / network.capacity
+
+    T = np.zeros(n)
+    w = np.zeros(n)  # 1/C of deposited elements, 0 before
+    active = np.zeros(n, bool)
+    n_open = np.zeros(n)  # exposed faces of deposited elements
+    diag = np.zeros(n)  # total conductance out of each element, W/K
+    gp = np.zeros(n)  # plate conductance of deposited elements
+    q = np.empty(n)
+    tmp = np.empty(n)
+
+    deposited = lost_air = from_plate = 0.0
+    steps = 0
+    cached: tuple[tuple[float, float], sp.csr_array] | None = None  # ((dt, slope), A)
+    last_event = len(times) - 1
+    for k in range(len(times)):
+        t_k = times[k]
+        a, b = group[k], group[k + 1]
+        if b > a:
+            new = np.arange(a, b)
+            active[new] = True
+            T[new] = deposition_temperature[new]
+            w[new] = inv_c[new]
+            gp[new] = network.plate_conductance[new]
+            n_open[new] = network.n_faces - (gp[new] > 0)
+            diag[new] = gp[new] + hA[new] * n_open[new]
+            deposited += float(np.sum(network.capacity[new] * (T[new] - t_amb)))
+            lo, hi = second_ptr[a], second_ptr[b]
+            if hi > lo:
+                ends = np.concatenate([c_first[lo:hi], c_second[lo:hi]])
+                g2 = np.concatenate([c_g[lo:hi], c_g[lo:hi]])
+                np.subtract.at(n_open, ends, 1.0)
+                np.add.at(diag, ends, g2 - hA[ends])
+        if is_output[k]:
+            tp_k = float(plate_temperature(t_k, schedule.print_end, params))
+            sink.write(float(t_k), np.where(active, T, np.nan), tp_k)
+        if progress is not None:
+            progress(float(t_k))
+        if k == last_event:
+            break
+
+        interval = times[k + 1] - t_k
+        m = max(1, math.ceil(interval / dt_max * (1 - 1e-12)))
+        dt = interval / m
+        c_air = hA * n_open
+        t_sub = t_k + dt * np.arange(m)
+        tp = (
+            plate_temperature(t_sub, schedule.print_end, params)
+            if t_k >= schedule.print_end
+            else np.full(m, t_plate_print)
+        )
+        dtw = dt * w
+        if t_k >= schedule.print_end and not use_radiation:
+            # fixed linear network: one sparse product per step on the augmented state
+            slope = plate_slope if t_k < cooling_done - eps else 0.0
+            if cached is None or cached[0] != (dt, slope):
+                cached = (
+                    (dt, slope),
+                    _augmented_step_matrix(K, diag, dtw, c_air, gp, t_amb, dt, slope),
+                )
+            add_product = _product_adder(cached[1])
+            y = np.concatenate([T, [0.0, 0.0, tp[0], 1.0]])
+            out = np.empty_like(y)
+            for _ in range(m):
+                out.fill(0.0)
+                add_product(y, out)
+                y, out = out, y
+            T = y[:n].copy()
+            lost_air += float(y[n])
+            from_plate += float(y[n + 1])
+            steps += m
+            continue
+        else:
+            f_air = c_air * t_amb
+            rad = rad_face * n_open
+            S = np.zeros(n)
+            for s in range(m):
+                S += T
+                q[:] = K @ T
+                np.multiply(diag, T, out=tmp)
+                q -= tmp
+                q += f_air
+                np.multiply(gp, tp[s], out=tmp)
+                q += tmp
+                if use_radiation:
+                    t4 = T**4
+                    lost_air += dt * float(rad @ (t4 - t_amb**4))
+                    q += rad * (t_amb**4 - t4)
+                q *= dtw
+                T += q
+        steps += m
+        lost_air += dt * (float(c_air @ S) - m * t_amb * float(c_air.sum()))
+        from_plate += dt * (float(tp.sum()) * float(gp.sum()) - float(gp @ S))
+
+    stored = float(np.sum(network.capacity[active] * (T[active] - t_amb)))
+    return EnergyBalance(deposited, stored, lost_air, from_plate), steps
+
+
+def _product_adder(A: sp.csr_array) -> Callable[[np.ndarray, np.ndarray], None]:
+    """``f(x, out)`` doing ``out += A @ x`` without allocating.
+
+    Uses scipy's own CSR kernel directly when it is there: the public ``A @ x`` spends
+    more time in dispatch than in arithmetic at the paper's sizes (measured: 9 us of
+    15 us per step for 1,500 elements).
+    """
+    try:
+        from scipy.sparse import _sparsetools
+
+        kernel = _sparsetools.csr_matvec
+    except (ImportError, AttributeError):  # pragma: no cover - other scipy layouts
+        kernel = None
+    if kernel is None or A.indices.dtype != A.indptr.dtype:  # pragma: no cover
+
+        def add(x: np.ndarray, out: np.ndarray) -> None:
+            out += A @ x
+
+        return add
+    n_row, n_col = A.shape
+    indptr, indices, data = A.indptr, A.indices, A.data
+
+    def add(x: np.ndarray, out: np.ndarray) -> None:
+        kernel(n_row, n_col, indptr, indices, data, x, out)
+
+    return add
+
+
+def _augmented_step_matrix(
+    K: sp.csr_array,
+    diag: np.ndarray,
+    dtw: np.ndarray,
+    c_air: np.ndarray,
+    gp: np.ndarray,
+    t_amb: float,
+    dt: float,
+    slope: float,
+) -> sp.csr_array:
+    """One explicit step of the fixed linear network as a single sparse matrix.
+
+    Acts on ``y = [T (n), E_air, E_plate, T_plate, 1]``: the element temperatures step as
+    ``T + dt C^-1 ((K - D) T + c_air T_amb + g_p T_plate)``, the two energy accumulators
+    gain this step's losses to air and gains from the plate, and the plate temperature
+    ramps by ``slope dt``. Shape (n + 4, n + 4).
+    """
+    n = K.shape[0]
+    col = lambda v: sp.csr_array(np.asarray(v, dtype=float).reshape(-1, 1))  # noqa: E731
+    row = lambda v: sp.csr_array(np.asarray(v, dtype=float).reshape(1, -1))  # noqa: E731
+    step = sp.eye_array(n) + sp.diags_array(dtw) @ (K - sp.diags_array(diag))
+    blocks = [
+        [step, None, None, col(dtw * gp), col(dtw * c_air * t_amb)],
+        [row(dt * c_air), sp.eye_array(1), None, None, col([-dt * t_amb * c_air.sum()])],
+        [row(-dt * gp), None, sp.eye_array(1), col([dt * gp.sum()]), None],
+        [None, None, None, sp.eye_array(1), col([slope * dt])],
+        [None, None, None, None, sp.eye_array(1)],
+    ]
+    out = sp.block_array(blocks, format="csr")
+    out.eliminate_zeros()
+    out.sort_indices()
+    return out
