@@ -1,0 +1,152 @@
+"""Analytic and manufactured solutions of the thermal network."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+import gcode_dem as gd
+from gcode_dem.dataset import MemorySink
+from gcode_dem.network import Network
+from gcode_dem.stepper import Schedule, run
+
+
+def single_element_model(dt: float | None, cooldown: float = 0.3, **changes):
+    """One sphere on a plate held at 333 K (no plate cooling), five faces convecting."""
+    params = gd.Parameters(plate_cooling_rate=0.0, cooldown=cooldown, time_step=dt, **changes)
+    return gd.build_model(gd.rectangle(1, 1, 1, params), params)
+
+
+def exact_single(model, t):
+    """T(t) of one element: C dT/dt = Gp (Tp - T) + 5 hA (Ta - T)."""
+    p = model.params
+    net = model.network
+    gp = net.plate_conductance[0]
+    ga = 5 * net.face_convection[0]
+    t_inf = (gp * p.plate_temperature + ga * p.ambient_temperature) / (gp + ga)
+    tau = net.capacity[0] / (gp + ga)
+    return t_inf + (p.deposition_temperature - t_inf) * np.exp(-t / tau)
+
+
+def test_single_element_relaxes_exponentially():
+    model = single_element_model(dt=1e-5)
+    ds = gd.run_model(model)
+    t = ds.time.values
+    got = ds.temperature.values[:, 0]
+    want = exact_single(model, t)
+    # tau is about 74 ms; at dt = 1e-5 s forward Euler is within 0.01 K of the exact curve
+    assert np.max(np.abs(got - want)) < 0.01
+    assert got[-1] == pytest.approx(want[-1], abs=1e-3)
+    assert ds.attrs["energy_balance_relative_error"] < 1e-9
+
+
+def test_single_element_first_order_convergence():
+    steps = np.array([4e-3, 2e-3, 1e-3, 5e-4])
+    errors = []
+    for dt in steps:
+        model = single_element_model(dt=float(dt), cooldown=0.2)
+        ds = gd.run_model(model)
+        errors.append(
+            np.max(np.abs(ds.temperature.values[:, 0] - exact_single(model, ds.time.values)))
+        )
+    order = np.polyfit(np.log(steps), np.log(errors), 1)[0]
+    assert order == pytest.approx(1.0, abs=0.1), (steps, errors)
+
+
+def test_radiation_cools_faster_and_balances_energy():
+    plain = gd.run_model(single_element_model(dt=1e-4, convection_coefficient=0.0))
+    hot = gd.run_model(single_element_model(dt=1e-4, convection_coefficient=0.0, radiation=True))
+    assert hot.temperature.values[-1, 0] < plain.temperature.values[-1, 0]
+    assert hot.attrs["energy_balance_relative_error"] < 1e-9
+    assert hot.attrs["energy_lost_to_air"] > 0
+
+
+def two_element_network(conductance: float, capacity: float) -> Network:
+    return Network(
+        capacity=np.full(2, capacity),
+        first=np.array([0]),
+        second=np.array([1]),
+        conductance=np.array([conductance]),
+        plate_conductance=np.zeros(2),
+        face_convection=np.zeros(2),
+        face_radiation=np.zeros(2),
+    )
+
+
+def test_two_insulated_elements_reach_the_mean():
+    g, c = 1.6e-4, 7.5e-5
+    net = two_element_network(g, c)
+    params = gd.Parameters(cooldown=6.0, plate_temperature=298.0)
+    sched = Schedule(
+        print_end=0.0, end=6.0, output_times=np.linspace(0, 6, 61), instants=np.zeros(6)
+    )
+    sink = MemorySink()
+    t_dep = np.array([493.0, 393.0])
+    energy, _ = run(net, np.zeros(2), t_dep, sched, params, 1e-4, sink)
+    temps = np.array(sink.frames)
+    assert np.allclose(temps.mean(axis=1), 443.0, rtol=0, atol=1e-8)  # conserved to round-off
+    # the difference decays as exp(-2 G t / C)
+    diff = temps[:, 0] - temps[:, 1]
+    want = 100.0 * np.exp(-2 * g / c * np.array(sink.times))
+    assert np.allclose(diff, want, atol=0.05)
+    assert temps[-1] == pytest.approx([443.0, 443.0], abs=1e-6)
+    assert energy.relative_error < 1e-10
+    assert energy.lost_to_air == 0 and energy.from_plate == 0
+
+
+def test_column_reaches_series_resistance_steady_state():
+    layers = 5
+    params = gd.Parameters(
+        plate_cooling_rate=0.0,
+        cooldown=60.0,
+        convection_coefficient=2000.0,
+        output_interval_cooling=10.0,
+    )
+    model = gd.build_model(gd.rectangle(layers, 1, 1, params), params)
+    # only the top element convects (its five open faces): a chain of series resistances
+    conv = np.zeros(layers)
+    conv[-1] = model.network.face_convection[-1]
+    net = dataclasses.replace(model.network, face_convection=conv)
+    model = dataclasses.replace(model, network=net)
+    ds = gd.run_model(model)
+    gp = net.plate_conductance[0]
+    g = net.conductance[0]
+    ga = 5 * conv[-1]
+    tp, ta = params.plate_temperature, params.ambient_temperature
+    q = (tp - ta) / (1 / gp + (layers - 1) / g + 1 / ga)
+    want = tp - q * (1 / gp + np.arange(layers) / g)
+    assert np.allclose(net.conductance, g)  # all equal
+    assert ds.temperature.values[-1] == pytest.approx(want, abs=1e-6)
+    assert ds.attrs["energy_balance_relative_error"] < 1e-9
+
+
+def test_energy_balance_closes_on_dataset_1(paper_results):
+    ds = paper_results[1]
+    assert ds.attrs["energy_balance_relative_error"] < 1e-9
+    stored = ds.attrs["energy_stored"]
+    # stored energy agrees with the last frame
+    c = gd.build_model(gd.paper_dataset(1)).network.capacity
+    last = ds.temperature.values[-1]
+    assert stored == pytest.approx(
+        float(np.sum(c * (last - ds.attrs["ambient_temperature"]))), rel=1e-12
+    )
+    assert ds.attrs["energy_deposited"] == pytest.approx(
+        float(np.sum(c * (493.0 - 298.0))), rel=1e-12
+    )
+
+
+def test_sphere_quantities_follow_equations_1_to_7():
+    model = gd.build_model(gd.rectangle(1, 1, 2))
+    p = model.params
+    r = p.layer_height / 2
+    a = 4 * math.pi * r**2
+    v = 4 / 3 * math.pi * r**3
+    ac = a / 6
+    length = r / 3
+    assert model.network.capacity[0] == pytest.approx(p.density * v * p.specific_heat)
+    assert model.network.conductance[0] == pytest.approx(p.conductivity * ac / length)
+    assert model.network.plate_conductance[0] == pytest.approx(p.plate_conductivity * ac / length)
+    assert model.network.face_convection[0] == pytest.approx(p.convection_coefficient * ac)

@@ -1,0 +1,108 @@
+"""Parameters: Table 1 defaults, variation, TOML, validation."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+import gcode_dem as gd
+from gcode_dem.parameters import UNITS
+
+
+def test_defaults_are_table_1():
+    p = gd.Parameters()
+    assert p.extruder_speed == 0.05
+    assert p.layer_height == 0.0004
+    assert p.deposition_temperature == 493
+    assert p.ambient_temperature == 298
+    assert p.specific_heat == 1800
+    assert p.density == 1240
+    assert p.plate_temperature == 333
+    assert p.plate_cooling_rate == 0.08334
+    assert p.conductivity == 0.13
+    assert p.plate_conductivity == 0.8
+    assert p.characteristic_length_ratio == pytest.approx(1 / 3)
+    assert p.radiation is False
+
+
+def test_every_parameter_has_a_unit_and_attrs_are_netcdf_safe():
+    p = gd.Parameters()
+    names = {f.name for f in dataclasses.fields(p)}
+    assert names == set(UNITS)
+    for key, value in p.as_attrs().items():
+        assert isinstance(value, str | int | float), key
+
+
+def test_frozen_and_replace():
+    p = gd.Parameters()
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        p.density = 1  # type: ignore[misc]
+    q = dataclasses.replace(p, density=1000.0)
+    assert q.density == 1000.0 and p.density == 1240.0
+
+
+def test_overrides_from_strings():
+    p = gd.Parameters().with_overrides(
+        {"conductivity": "0.2", "radiation": "on", "time_step": "none"}
+    )
+    assert p.conductivity == 0.2 and p.radiation is True and p.time_step is None
+
+
+def test_toml(tmp_path):
+    f = tmp_path / "p.toml"
+    f.write_text("[parameters]\nconductivity = 0.2\nradiation = true\n")
+    p = gd.Parameters.from_toml(f)
+    assert p.conductivity == 0.2 and p.radiation
+    g = tmp_path / "flat.toml"
+    g.write_text("density = 1000\n")
+    assert gd.Parameters.from_toml(g).density == 1000.0
+
+
+@pytest.mark.parametrize(
+    ("changes", "name"),
+    [
+        ({"conductivity": 0.0}, "conductivity"),
+        ({"conductivity": -0.1}, "conductivity"),
+        ({"density": 0.0}, "density"),
+        ({"layer_height": -1e-4}, "layer_height"),
+        ({"deposition_temperature": 290.0}, "deposition_temperature"),
+        ({"plate_conductivity": float("nan")}, "plate_conductivity"),
+        ({"emissivity": 2.0}, "emissivity"),
+        ({"time_step": 0.0}, "time_step"),
+        ({"plate_cooling_rate": 0.0}, "cooldown"),
+    ],
+)
+def test_bad_values_name_the_parameter(changes, name):
+    with pytest.raises(gd.ParameterError) as info:
+        gd.Parameters(**changes)
+    assert info.value.name == name
+    assert name in str(info.value)
+
+
+def test_unknown_and_malformed(tmp_path):
+    with pytest.raises(gd.ParameterError, match="unknown parameter"):
+        gd.Parameters().with_overrides({"conductivty": "1"})
+    with pytest.raises(gd.ParameterError, match="must be a number"):
+        gd.Parameters().with_overrides({"density": "heavy"})
+    bad = tmp_path / "bad.toml"
+    bad.write_text("conductivity = = 1\n")
+    with pytest.raises(gd.ParameterError, match="malformed TOML"):
+        gd.Parameters.from_toml(bad)
+    with pytest.raises(gd.ParameterError, match="no such file"):
+        gd.Parameters.from_toml(tmp_path / "missing.toml")
+
+
+def test_unstable_step_is_refused():
+    p = gd.Parameters(time_step=0.5)
+    with pytest.raises(gd.ParameterError, match="stability limit") as info:
+        gd.build_model(gd.rectangle(2, 2, 2, p), p)
+    assert info.value.name == "time_step"
+
+
+def test_default_step_is_the_deposition_interval():
+    model = gd.build_model(gd.paper_dataset(1))
+    assert model.time_step == pytest.approx(0.0004 / 0.05)
+    slow = gd.Parameters(extruder_speed=0.001)  # 0.4 s per element: capped for stability
+    model = gd.build_model(gd.rectangle(2, 3, 3, slow), slow)
+    assert model.time_step == pytest.approx(model.network.stability_limit(493.0))
