@@ -215,6 +215,7 @@ def run(
     c_g = network.conductance[by_second]
 
     K = network.conductance_matrix()
+    add_k = _product_adder(K)
     hA = network.face_convection
     rad_face = network.face_radiation
     use_radiation = bool(np.any(rad_face > 0))
@@ -231,26 +232,26 @@ def run(
 
     deposited = lost_air = from_plate = 0.0
     steps = 0
-    cached: tuple[tuple[float, float], sp.csr_array] | None = None  # ((dt, slope), A)
+    cached: tuple[tuple[float, float], Callable] | None = None  # ((dt, slope), A T adder)
     last_event = len(times) - 1
     for k in range(len(times)):
         t_k = times[k]
         a, b = group[k], group[k + 1]
         if b > a:
-            new = np.arange(a, b)
+            new = slice(a, b)
             active[new] = True
             T[new] = deposition_temperature[new]
             w[new] = inv_c[new]
             gp[new] = network.plate_conductance[new]
             n_open[new] = network.n_faces - (gp[new] > 0)
             diag[new] = gp[new] + hA[new] * n_open[new]
-            deposited += float(np.sum(network.capacity[new] * (T[new] - t_amb)))
+            deposited += float(network.capacity[new] @ (T[new] - t_amb))
             lo, hi = second_ptr[a], second_ptr[b]
             if hi > lo:
-                ends = np.concatenate([c_first[lo:hi], c_second[lo:hi]])
-                g2 = np.concatenate([c_g[lo:hi], c_g[lo:hi]])
-                np.subtract.at(n_open, ends, 1.0)
-                np.add.at(diag, ends, g2 - hA[ends])
+                # each new contact turns one exposed face of both its elements to conduction
+                for ends in (c_first[lo:hi], c_second[lo:hi]):
+                    np.subtract.at(n_open, ends, 1.0)
+                    np.add.at(diag, ends, c_g[lo:hi] - hA[ends])
         if is_output[k]:
             tp_k = float(plate_temperature(t_k, schedule.print_end, params))
             sink.write(float(t_k), np.where(active, T, np.nan), tp_k)
@@ -263,43 +264,44 @@ def run(
         m = max(1, math.ceil(interval / dt_max * (1 - 1e-12)))
         dt = interval / m
         c_air = hA * n_open
-        t_sub = t_k + dt * np.arange(m)
-        tp = (
-            plate_temperature(t_sub, schedule.print_end, params)
-            if t_k >= schedule.print_end
-            else np.full(m, t_plate_print)
-        )
         dtw = dt * w
-        if t_k >= schedule.print_end and not use_radiation:
-            # fixed linear network: one sparse product per step on the augmented state
+        cooling = t_k >= schedule.print_end
+        if cooling and not use_radiation:
+            # the network is fixed and linear: one sparse product per step on the
+            # augmented state [T, E_air, E_plate, T_plate, 1]
             slope = plate_slope if t_k < cooling_done - eps else 0.0
             if cached is None or cached[0] != (dt, slope):
-                cached = (
-                    (dt, slope),
-                    _augmented_step_matrix(K, diag, dtw, c_air, gp, t_amb, dt, slope),
-                )
-            add_product = _product_adder(cached[1])
-            y = np.concatenate([T, [0.0, 0.0, tp[0], 1.0]])
+                matrix = _augmented_step_matrix(K, diag, dtw, c_air, gp, t_amb, dt, slope)
+                cached = ((dt, slope), _product_adder(matrix))
+            step = cached[1]
+            tp0 = float(plate_temperature(t_k, schedule.print_end, params))
+            y = np.concatenate([T, [0.0, 0.0, tp0, 1.0]])
             out = np.empty_like(y)
             for _ in range(m):
                 out.fill(0.0)
-                add_product(y, out)
+                step(y, out)
                 y, out = out, y
             T = y[:n].copy()
             lost_air += float(y[n])
             from_plate += float(y[n + 1])
-            steps += m
-            continue
         else:
-            f_air = c_air * t_amb
+            tp = (
+                plate_temperature(t_k + dt * np.arange(m), schedule.print_end, params)
+                if cooling
+                else np.full(m, t_plate_print)
+            )
+            forcing_air = c_air * t_amb
             rad = rad_face * n_open
-            S = np.zeros(n)
+            air_sum = float(c_air.sum())
+            gp_sum = float(gp.sum())
             for s in range(m):
-                S += T
-                q[:] = K @ T
+                lost_air += dt * (float(c_air @ T) - t_amb * air_sum)
+                from_plate += dt * (gp_sum * tp[s] - float(gp @ T))
+                q.fill(0.0)
+                add_k(T, q)
                 np.multiply(diag, T, out=tmp)
                 q -= tmp
-                q += f_air
+                q += forcing_air
                 np.multiply(gp, tp[s], out=tmp)
                 q += tmp
                 if use_radiation:
@@ -309,8 +311,6 @@ def run(
                 q *= dtw
                 T += q
         steps += m
-        lost_air += dt * (float(c_air @ S) - m * t_amb * float(c_air.sum()))
-        from_plate += dt * (float(tp.sum()) * float(gp.sum()) - float(gp @ S))
 
     stored = float(np.sum(network.capacity[active] * (T[active] - t_amb)))
     return EnergyBalance(deposited, stored, lost_air, from_plate), steps
@@ -329,14 +329,15 @@ def _product_adder(A: sp.csr_array) -> Callable[[np.ndarray, np.ndarray], None]:
         kernel = _sparsetools.csr_matvec
     except (ImportError, AttributeError):  # pragma: no cover - other scipy layouts
         kernel = None
-    if kernel is None or A.indices.dtype != A.indptr.dtype:  # pragma: no cover
+    if kernel is None:  # pragma: no cover
 
         def add(x: np.ndarray, out: np.ndarray) -> None:
             out += A @ x
 
         return add
     n_row, n_col = A.shape
-    indptr, indices, data = A.indptr, A.indices, A.data
+    index = np.int32 if max(A.nnz, n_col) < np.iinfo(np.int32).max else np.int64
+    indptr, indices, data = A.indptr.astype(index), A.indices.astype(index), A.data
 
     def add(x: np.ndarray, out: np.ndarray) -> None:
         kernel(n_row, n_col, indptr, indices, data, x, out)
