@@ -1,0 +1,55 @@
+"""Samples, the README example and the demo's figures, pinned."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import gcode_dem as gd
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# (min, max) K at the six instants with the default parameters; a change here is a change
+# of the model's results and must be explained in the commit that makes it.
+PINNED = {
+    1: [(335.3675, 493.0), (334.9624, 493.0), (322.6215, 324.237), (314.5922, 315.503),
+        (306.5628, 306.9132), (298.0339, 298.556)],
+    2: [(334.4572, 493.0), (334.9701, 493.0), (322.6852, 324.2429), (314.6356, 315.5128),
+        (306.586, 306.9469), (298.0341, 298.5595)],
+    3: [(334.473, 493.0), (334.9959, 493.0), (321.6513, 324.2348), (314.1473, 315.5056),
+        (306.7429, 307.2342), (298.0516, 299.4335)],
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("d", [1, 2, 3])
+def test_demo_figures_are_pinned(paper_results, d):
+    ds = paper_results[d]
+    for (lo, hi), t in zip(PINNED[d], ds.attrs["instant_times"], strict=True):
+        f = ds.temperature.sel(time=t).values
+        assert np.nanmin(f) == pytest.approx(lo, abs=1e-3)
+        assert np.nanmax(f) == pytest.approx(hi, abs=1e-3)
+
+
+def test_table1_sample_equals_defaults():
+    p = gd.Parameters.from_toml(ROOT / "samples" / "paper-table1.toml")
+    assert p == gd.Parameters()
+
+
+def test_hot_room_sample_runs():
+    p = gd.Parameters.from_toml(ROOT / "samples" / "hot-room.toml").with_overrides({"cooldown": 30})
+    ds = gd.simulate(gd.rectangle(2, 4, 4, p), p)
+    assert ds.attrs["radiation"] == 1
+    assert ds.attrs["energy_balance_relative_error"] < 1e-9
+    assert np.all(ds.temperature.values[-1] > 318.0 - 1e-6)
+
+
+def test_readme_python_example_runs(tmp_path, monkeypatch):
+    text = (ROOT / "README.md").read_text()
+    block = re.search(r"```python\n(.*?)```", text, re.S).group(1)
+    monkeypatch.chdir(tmp_path)
+    namespace: dict = {}
+    exec(compile(block, "README.md", "exec"), namespace)
+    assert (tmp_path / "part.nc").is_file()
