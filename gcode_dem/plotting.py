@@ -114,13 +114,15 @@ def _maps(plt, ds: xr.Dataset):
         ax = fig.add_subplot(2, 3, k + 1, projection="3d")
         temp = _frame(ds, t)
         printed = np.isfinite(temp)
-        ax.scatter(x[~printed], y[~printed], z[~printed], s=2, c="0.8", alpha=0.3)
+        ax.scatter(x[~printed], y[~printed], z[~printed], s=2, c="0.75", alpha=0.5)
         sc = ax.scatter(x[printed], y[printed], z[printed], s=6, c=temp[printed], cmap="inferno")
         fig.colorbar(sc, ax=ax, shrink=0.6, label="temperature (K)")
         ax.set_title(f"{name}: t = {t:.2f} s")
         ax.set_xlabel("x (mm)")
         ax.set_ylabel("y (mm)")
         ax.set_zlabel("z (mm)")
+        for setter, v in ((ax.set_xlim, x), (ax.set_ylim, y), (ax.set_zlim, z)):
+            setter(v.min(), v.max() if np.ptp(v) else v.min() + 1)
         ax.set_box_aspect((np.ptp(x) or 1, np.ptp(y) or 1, np.ptp(z) or 1))
     fig.suptitle("Element centres coloured by temperature (grey: not yet printed)")
     return fig
@@ -135,7 +137,16 @@ def _histories(plt, ds: xr.Dataset):
     for ax, until in ((ax_all, time[-1]), (ax_print, print_end)):
         sel = time <= until + 1e-9
         for label, e in picks.items():
-            ax.plot(time[sel], ds["temperature"].values[sel, e], label=f"{label}: #{e + 1}")
+            # start each history at its deposition, which may fall between saved frames
+            t0 = float(ds["deposition_time"].values[e])
+            after = sel & (time > t0)
+            ax.plot(
+                np.concatenate([[t0], time[after]]),
+                np.concatenate(
+                    [[ds["deposition_temperature"].values[e]], ds["temperature"].values[after, e]]
+                ),
+                label=f"{label}: #{e + 1}",
+            )
         ax.plot(time[sel], ds["plate_temperature"].values[sel], "k--", label="plate")
         ax.axvline(print_end, color="0.5", lw=0.8)
         ax.set_xlabel("time since first deposition (s)")
