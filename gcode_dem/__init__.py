@@ -10,6 +10,7 @@ __version__ = "0.1.0"
 
 from .dataset import open_result, save  # noqa: E402
 from .errors import GcodeDemError, OutputError, ParameterError  # noqa: E402
+from .gcode import GcodeError, read_gcode  # noqa: E402
 from .parameters import Parameters  # noqa: E402
 from .simulation import build_model, run_model, simulate  # noqa: E402
 from .toolpath import PAPER_DATASETS, Toolpath, paper_dataset, rectangle, write_gcode  # noqa: E402
@@ -17,6 +18,7 @@ from .toolpath import PAPER_DATASETS, Toolpath, paper_dataset, rectangle, write_
 __all__ = [
     "PAPER_DATASETS",
     "GcodeDemError",
+    "GcodeError",
     "OutputError",
     "ParameterError",
     "Parameters",
@@ -25,6 +27,7 @@ __all__ = [
     "build_model",
     "open_result",
     "paper_dataset",
+    "read_gcode",
     "rectangle",
     "run_model",
     "save",

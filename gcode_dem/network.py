@@ -47,6 +47,8 @@ class Network:
         ``h A_c`` of one exposed face, W/K.
     face_radiation : ndarray, shape (n,)
         ``emissivity sigma A_c`` of one exposed face, W/K^4 (0 with radiation off).
+    face_area : ndarray, shape (n,)
+        ``A_c`` of one face, m^2 (for a convection coefficient that changes in time).
     n_faces : int
         Faces per element (6).
     """
@@ -58,6 +60,7 @@ class Network:
     plate_conductance: np.ndarray
     face_convection: np.ndarray
     face_radiation: np.ndarray
+    face_area: np.ndarray
     n_faces: int = N_FACES
 
     @property
@@ -92,7 +95,9 @@ class Network:
         return float(limits.min()) if self.n else math.inf
 
 
-def build_network(elements: Elements, contacts: Contacts, params: Parameters) -> Network:
+def build_network(
+    elements: Elements, contacts: Contacts, params: Parameters, capacity: str = "sphere"
+) -> Network:
     """Conductances and capacities of the paper's sphere elements.
 
     Parameters
@@ -100,6 +105,9 @@ def build_network(elements: Elements, contacts: Contacts, params: Parameters) ->
     elements : Elements
     contacts : Contacts
     params : Parameters
+    capacity : {"sphere", "extruded"}
+        Heat capacity from the sphere's volume (eq. 2) or from the extruded plastic the
+        element stands for; conductances and areas are the sphere's either way.
 
     Returns
     -------
@@ -108,7 +116,9 @@ def build_network(elements: Elements, contacts: Contacts, params: Parameters) ->
     radius = elements.height / 2
     area = 4 * math.pi * radius**2  # eq. 1
     volume = 4.0 / 3.0 * math.pi * radius**3  # eq. 2
-    capacity = params.density * volume * params.specific_heat  # eq. 3
+    if capacity == "extruded":
+        volume = elements.volume
+    capacity_jk = params.density * volume * params.specific_heat  # eq. 3
     contact_area = params.contact_area_fraction * area  # eq. 4
     length = params.characteristic_length_ratio * radius  # eq. 7
     half_resistance = length / (params.conductivity * contact_area)  # eq. 6
@@ -118,14 +128,15 @@ def build_network(elements: Elements, contacts: Contacts, params: Parameters) ->
     radiation = (
         params.emissivity * STEFAN_BOLTZMANN * contact_area
         if params.radiation
-        else np.zeros_like(capacity)
+        else np.zeros_like(capacity_jk)
     )
     return Network(
-        capacity=capacity,
+        capacity=capacity_jk,
         first=i,
         second=j,
         conductance=conductance,
         plate_conductance=plate,
         face_convection=params.convection_coefficient * contact_area,
         face_radiation=radiation,
+        face_area=contact_area,
     )

@@ -35,6 +35,16 @@ UNITS: dict[str, str] = {
     "contact_area_fraction": "1",
     "contact_tolerance": "1",
     "filament_diameter": "m",
+    "default_filament_diameter": "m",
+    "element_capacity": "1",
+    "fan_convection_coefficient": "W m-2 K-1",
+    "deposition_temperature_from_file": "1",
+    "plate_temperature_from_file": "1",
+    "positioning_sets_extruder": "1",
+    "arc_tolerance": "m",
+    "timing": "1",
+    "acceleration": "m s-2",
+    "junction_speed": "m s-1",
     "time_step": "s",
     "output_interval_printing": "s",
     "output_interval_cooling": "s",
@@ -90,8 +100,34 @@ class Parameters:
     """Contact area of one face over the sphere's surface (eq. 4)."""
     contact_tolerance: float = 0.25
     """Relative slack on centre distances when deciding that two elements touch."""
-    filament_diameter: float = 1.75e-3
-    """Filament diameter that converts G-code E (filament length) to volume, m."""
+
+    # --- G-code (docs/gcode.md) ---
+    filament_diameter: float | None = None
+    """Filament diameter that converts G-code E (filament length) to volume, m. ``None``:
+    from the file's settings comments, else ``default_filament_diameter``."""
+    default_filament_diameter: float = 1.75e-3
+    """Filament diameter when neither the parameter nor the file gives one, m."""
+    element_capacity: str = "extruded"
+    """Heat capacity of a G-code element: ``"extruded"`` (the plastic its share of the road
+    laid, rho c_p V_extruded) or ``"sphere"`` (the paper's sphere, eq. 2). Rectangles are the
+    same either way."""
+    fan_convection_coefficient: float = 50.0
+    """Added to ``convection_coefficient`` with the part fan at full speed (M106 S255),
+    proportionally below, W/(m^2 K)."""
+    deposition_temperature_from_file: bool = True
+    """Use M104/M109 nozzle temperatures from the file; false: ``deposition_temperature``."""
+    plate_temperature_from_file: bool = True
+    """Use the M140/M190 bed temperature from the file; false: ``plate_temperature``."""
+    positioning_sets_extruder: bool = True
+    """G90/G91 also set the extruder to absolute/relative (Marlin); M82/M83 override."""
+    arc_tolerance: float = 1e-5
+    """Largest distance of a chord from its G2/G3 arc, m."""
+    timing: str = "feedrate"
+    """Move times: ``"feedrate"`` (length / F) or ``"acceleration"`` (trapezoidal)."""
+    acceleration: float = 1.25
+    """Acceleration for ``timing = "acceleration"`` unless the file sets M204, m/s^2."""
+    junction_speed: float = 0.008
+    """Speed kept through a sharp corner (jerk) unless the file sets M205, m/s."""
 
     # --- numerics and output ---
     time_step: float | None = None
@@ -115,10 +151,16 @@ class Parameters:
         for f in fields(self):
             value = getattr(self, f.name)
             if value is None:
-                if f.name not in ("time_step", "cooldown"):
+                if f.name not in ("time_step", "cooldown", "filament_diameter"):
                     raise ParameterError(f.name, "must not be empty")
                 continue
-            if f.name == "radiation":
+            if f.name in _CHOICES:
+                if value not in _CHOICES[f.name]:
+                    raise ParameterError(
+                        f.name, f"must be one of {', '.join(_CHOICES[f.name])}, got {value!r}"
+                    )
+                continue
+            if f.name in _BOOLEANS:
                 if not isinstance(value, bool):
                     raise ParameterError(f.name, f"must be true or false, got {value!r}")
                 continue
@@ -141,7 +183,10 @@ class Parameters:
             "output_interval_printing",
             "output_interval_cooling",
             "minimum_cooldown",
-            "filament_diameter",
+            "default_filament_diameter",
+            "arc_tolerance",
+            "acceleration",
+            "junction_speed",
         )
         for name in positive:
             if getattr(self, name) <= 0:
@@ -151,6 +196,10 @@ class Parameters:
         for name in ("plate_cooling_rate", "convection_coefficient"):
             if getattr(self, name) < 0:
                 raise ParameterError(name, f"must not be negative, got {getattr(self, name)!r}")
+        if self.filament_diameter is not None and self.filament_diameter <= 0:
+            raise ParameterError("filament_diameter", "must be positive")
+        if self.fan_convection_coefficient < 0:
+            raise ParameterError("fan_convection_coefficient", "must not be negative")
         if self.time_step is not None and self.time_step <= 0:
             raise ParameterError("time_step", f"must be positive, got {self.time_step!r} s")
         if self.cooldown is not None and self.cooldown < 0:
@@ -236,6 +285,18 @@ class Parameters:
         return (base or cls()).with_overrides(table)
 
 
+_BOOLEANS = (
+    "radiation",
+    "deposition_temperature_from_file",
+    "plate_temperature_from_file",
+    "positioning_sets_extruder",
+)
+_CHOICES: dict[str, tuple[str, ...]] = {
+    "element_capacity": ("extruded", "sphere"),
+    "timing": ("feedrate", "acceleration"),
+}
+
+
 def parse_assignment(text: str) -> tuple[str, str]:
     """Split ``name=value`` from the command line."""
     name, sep, value = text.partition("=")
@@ -246,8 +307,10 @@ def parse_assignment(text: str) -> tuple[str, str]:
 
 def _coerce(name: str, value: Any) -> Any:
     """Turn a TOML or command-line value into the parameter's type."""
+    if name in _CHOICES:
+        return str(value).strip().lower()
     if not isinstance(value, str):
-        if name == "radiation" or isinstance(value, bool) or value is None:
+        if name in _BOOLEANS or isinstance(value, bool) or value is None:
             return value
         if isinstance(value, int | float):
             return float(value)
@@ -255,7 +318,7 @@ def _coerce(name: str, value: Any) -> Any:
     text = value.strip().lower()
     if text in ("none", "auto", ""):
         return None
-    if name == "radiation":
+    if name in _BOOLEANS:
         if text in ("true", "yes", "on", "1"):
             return True
         if text in ("false", "no", "off", "0"):

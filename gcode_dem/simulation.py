@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time as _time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from pathlib import Path
+from typing import TYPE_CHECKING, BinaryIO, TextIO
 
 import numpy as np
 
@@ -36,20 +38,41 @@ class Model:
     deposition_temperature: np.ndarray  # (n,) K
     schedule: Schedule
     time_step: float
+    convection: tuple[np.ndarray, np.ndarray] | None = None  # (times, h) with a part fan
+
+
+def bead_width(elements: Elements) -> np.ndarray:
+    """Bead width of each element, m: extruded cross-section over layer height.
+
+    At least the layer height (the paper's sphere, whose width is its height) and at most
+    four layer heights (a blob of over-extrusion is not a wider road).
+    """
+    with np.errstate(divide="ignore", invalid="ignore"):
+        width = elements.volume / (elements.spacing * elements.height)
+    width = np.where(np.isfinite(width), width, elements.height)
+    return np.clip(width, elements.height, 4 * elements.height)
 
 
 def build_model(toolpath: Toolpath, params: Parameters | None = None) -> Model:
-    """Place elements, find contacts, build the network and the schedule."""
+    """Place elements, find contacts, build the network and the schedule.
+
+    File settings (nozzle and bed temperatures, fan) apply unless the parameters say
+    otherwise (``*_from_file``); the effective values end up in ``Model.params``.
+    """
     params = params or Parameters()
     check_toolpath(toolpath)
+    plate_file = float(toolpath.metadata.get("plate_temperature_K", -1.0))
+    if params.plate_temperature_from_file and plate_file > 0:
+        params = dataclasses.replace(params, plate_temperature=plate_file)
     elements = place_elements(toolpath)
-    contacts = find_contacts(elements, params.contact_tolerance)
-    network = build_network(elements, contacts, params)
-    dep_temp = np.where(
-        np.isfinite(elements.deposition_temperature),
-        elements.deposition_temperature,
-        params.deposition_temperature,
-    )
+    contacts = find_contacts(elements, params.contact_tolerance, bead_width(elements))
+    is_rectangle = toolpath.source.startswith(("rectangle", "paper dataset"))
+    capacity = "sphere" if is_rectangle else params.element_capacity
+    network = build_network(elements, contacts, params, capacity)
+    file_temp = elements.deposition_temperature
+    if not params.deposition_temperature_from_file:
+        file_temp = np.full(len(elements), np.nan)
+    dep_temp = np.where(np.isfinite(file_temp), file_temp, params.deposition_temperature)
     if np.any(dep_temp <= params.ambient_temperature):
         raise GcodeDemError(
             f"{toolpath.source}: deposition temperature {dep_temp.min():g} K is not above "
@@ -61,7 +84,24 @@ def build_model(toolpath: Toolpath, params: Parameters | None = None) -> Model:
     move_speed = _element_speed(toolpath, elements)
     nominal = float(np.median(elements.spacing / move_speed))
     dt = choose_time_step(network, nominal, float(dep_temp.max()), params)
-    return Model(toolpath, params, elements, contacts, network, rel_time, dep_temp, schedule, dt)
+    convection = _fan_schedule(toolpath, elements.deposition_time[0], params)
+    return Model(
+        toolpath, params, elements, contacts, network, rel_time, dep_temp, schedule, dt, convection
+    )
+
+
+def _fan_schedule(
+    toolpath: Toolpath, t0: float, params: Parameters
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """Convection coefficient in time from the part fan (M106/M107), or None without one."""
+    fan = toolpath.fan
+    if not np.any(fan > 0) or params.fan_convection_coefficient == 0:
+        return None
+    change = np.concatenate([[True], fan[1:] != fan[:-1]])
+    times = toolpath.time[:-1][change] - t0
+    values = params.convection_coefficient + params.fan_convection_coefficient * fan[change]
+    times[0] = min(times[0], 0.0)
+    return times, values
 
 
 def _element_speed(toolpath: Toolpath, elements: Elements) -> np.ndarray:
@@ -80,7 +120,7 @@ def _element_speed(toolpath: Toolpath, elements: Elements) -> np.ndarray:
 
 
 def simulate(
-    source: Toolpath,
+    source: Toolpath | str | Path | BinaryIO | TextIO,
     params: Parameters | None = None,
     *,
     progress: Callable[[float], None] | None = None,
@@ -89,8 +129,9 @@ def simulate(
 
     Parameters
     ----------
-    source : Toolpath
-        From :func:`gcode_dem.rectangle` or :func:`gcode_dem.paper_dataset`.
+    source : Toolpath, path or stream
+        A toolpath (:func:`gcode_dem.rectangle`, :func:`gcode_dem.paper_dataset`,
+        :func:`gcode_dem.read_gcode`) or a G-code file to read.
     params : Parameters, optional
         Table 1 of the paper by default.
     progress : callable, optional
@@ -102,7 +143,13 @@ def simulate(
         See :mod:`gcode_dem.dataset` for the layout.
     """
     if not isinstance(source, Toolpath):
-        raise GcodeDemError(f"cannot simulate a {type(source).__name__}; give a Toolpath")
+        if not isinstance(source, str | Path) and not hasattr(source, "read"):
+            raise GcodeDemError(
+                f"cannot simulate a {type(source).__name__}; give a Toolpath or a G-code file"
+            )
+        from .gcode import read_gcode
+
+        source = read_gcode(source, params)
     model = build_model(source, params)
     return run_model(model, progress=progress)
 
@@ -120,9 +167,15 @@ def run_model(model: Model, progress: Callable[[float], None] | None = None) -> 
         model.time_step,
         sink,
         progress,
+        model.convection,
     )
     wall = _time.perf_counter() - start
     return _to_dataset(model, sink, energy, steps, wall)
+
+
+def _feature_labels(model: Model) -> np.ndarray:
+    names = np.array([*model.toolpath.feature_names, ""], dtype=object)
+    return names[model.elements.feature.astype(np.int64)]  # -1 -> ""
 
 
 def _to_dataset(
@@ -141,6 +194,7 @@ def _to_dataset(
         ),
         "road": (el.road.astype(np.int64), "1", "index of the continuous extrusion (road)"),
         "deposition_temperature": (model.deposition_temperature, "K", "temperature at deposition"),
+        "feature": (_feature_labels(model), "1", "slicer feature tag (;TYPE:/;FEATURE:)"),
     }
     attrs = dict(model.params.as_attrs())
     attrs.update(

@@ -164,6 +164,7 @@ def run(
     dt_max: float,
     sink: FrameSink,
     progress: Callable[[float], None] | None = None,
+    convection: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[EnergyBalance, int]:
     """Step the network from the first deposition to ``schedule.end``.
 
@@ -182,6 +183,9 @@ def run(
         Gets every frame of ``schedule.output_times``.
     progress : callable, optional
         Called with the simulated time after each event.
+    convection : (times, coefficients), optional
+        Piecewise-constant convection coefficient, W/(m^2 K), from each time (s from the
+        first deposition) on, e.g. a part fan switching; default: the network's own.
 
     Returns
     -------
@@ -197,11 +201,18 @@ def run(
     gap = params.plate_temperature - t_amb
     plate_slope = -math.copysign(params.plate_cooling_rate, gap) if gap else 0.0
     extra = [cooling_done] if cooling_done < schedule.end else []
+    if convection is not None:
+        conv_times = np.asarray(convection[0], float)
+        conv_values = np.asarray(convection[1], float)
+        extra.extend(conv_times[(conv_times > 0) & (conv_times < schedule.end)].tolist())
     times = _merge_times(
         np.concatenate(
             [deposition_time, schedule.output_times, [schedule.print_end, schedule.end], extra]
         )
     )
+    if convection is not None:
+        k_conv = np.searchsorted(conv_times, times + eps, side="right") - 1
+        h_at_event = conv_values[np.maximum(k_conv, 0)]
     ev_of_elem = np.searchsorted(times, deposition_time - eps, side="left")
     group = np.searchsorted(ev_of_elem, np.arange(len(times) + 1), side="left")
     is_output = np.zeros(len(times), bool)
@@ -236,6 +247,12 @@ def run(
     last_event = len(times) - 1
     for k in range(len(times)):
         t_k = times[k]
+        if convection is not None and (k == 0 or h_at_event[k] != h_at_event[k - 1]):
+            # the convection coefficient changed: re-weight every exposed face
+            new_ha = network.face_area * h_at_event[k]
+            diag += (new_ha - hA) * n_open
+            hA = new_ha
+            cached = None
         a, b = group[k], group[k + 1]
         if b > a:
             new = slice(a, b)

@@ -73,6 +73,7 @@ def two_element_network(conductance: float, capacity: float) -> Network:
         plate_conductance=np.zeros(2),
         face_convection=np.zeros(2),
         face_radiation=np.zeros(2),
+        face_area=np.full(2, 8.4e-8),
     )
 
 
