@@ -18,7 +18,9 @@ demo: $(STAMP)
 	  $(BIN)/gcode-dem rectangle --dataset $$d -o out/dataset$$d.nc || exit $$?; \
 	  $(BIN)/gcode-dem plot out/dataset$$d.nc -o out/dataset$$d > /dev/null || exit $$?; \
 	done
-	@echo "figures: out/dataset{1,2,3}/*.png"
+	@$(BIN)/gcode-dem simulate samples/prusa_box4x10x2.4_lh0.4_abs_rect100.gcode -o out/prusa_box.nc --quiet
+	@$(BIN)/gcode-dem plot out/prusa_box.nc -o out/prusa_box > /dev/null
+	@echo "figures: out/dataset{1,2,3}/*.png, out/prusa_box/*.png"
 
 test: $(STAMP)
 	$(BIN)/python -m pytest

@@ -1,4 +1,4 @@
-"""Command line: ``gcode-dem rectangle``, ``gcode-dem plot``.
+"""Command line: ``gcode-dem rectangle | simulate | inspect | plot``.
 
 Every user error ends with one line ``gcode-dem: error: ...`` on stderr and exit
 status 2; no traceback.
@@ -72,6 +72,27 @@ def build_parser() -> argparse.ArgumentParser:
     rect.add_argument("--gcode", metavar="PART.gcode", help="also write the toolpath as G-code")
     _shared_options(rect)
 
+    simulate = sub.add_parser(
+        "simulate",
+        help="simulate a sliced G-code file",
+        description="Read a G-code file from any common slicer, place elements along its "
+        "extrusions and simulate the thermal history of the print.",
+    )
+    simulate.add_argument("gcode", metavar="PART.gcode")
+    simulate.add_argument("-o", "--output", required=True, metavar="OUT.nc", help="NetCDF result")
+    simulate.add_argument("--quiet", action="store_true", help="no progress bar")
+    _shared_options(simulate)
+
+    inspect = sub.add_parser(
+        "inspect",
+        help="show what the reader sees in a G-code file, without simulating",
+        description="Layers, extrusion, element count, print time (by feed rate, with "
+        "acceleration, and the slicer's own estimate), temperatures, fan and warnings.",
+    )
+    inspect.add_argument("gcode", metavar="PART.gcode")
+    inspect.add_argument("--layers", action="store_true", help="list every layer")
+    _shared_options(inspect)
+
     plot = sub.add_parser(
         "plot",
         help="draw figures of a result",
@@ -88,7 +109,12 @@ def _parameters(args: argparse.Namespace) -> Parameters:
     if args.config:
         params = Parameters.from_toml(args.config, params)
     if args.set:
-        params = params.with_overrides(dict(parse_assignment(s) for s in args.set))
+        sets = dict(parse_assignment(s) for s in args.set)
+        # a temperature given on the command line overrides the file's
+        for quantity in ("deposition_temperature", "plate_temperature"):
+            if quantity in sets and f"{quantity}_from_file" not in sets:
+                sets[f"{quantity}_from_file"] = "false"
+        params = params.with_overrides(sets)
     overrides: dict[str, float] = {}
     if args.output_interval is not None:
         overrides["output_interval_printing"] = args.output_interval
@@ -132,6 +158,114 @@ def _cmd_rectangle(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from .dataset import save
+    from .gcode import read_gcode_report
+    from .simulation import build_model, run_model
+
+    params = _parameters(args)
+    start = time.perf_counter()
+    toolpath, report = read_gcode_report(args.gcode, params)
+    read_wall = time.perf_counter() - start
+    model = build_model(toolpath, params)
+    bar = None
+    progress = None
+    if not args.quiet and sys.stderr.isatty():
+        from tqdm import tqdm
+
+        end = float(model.schedule.end)
+        bar = tqdm(total=round(end, 1), unit="s sim", desc="simulating", mininterval=0.5,
+                   delay=1.0, file=sys.stderr)
+
+        def progress(t: float) -> None:
+            bar.update(round(t, 1) - bar.n)
+
+    try:
+        ds = run_model(model, progress)
+    finally:
+        if bar is not None:
+            bar.close()
+    save(ds, args.output)
+    wall = time.perf_counter() - start
+    ignored = ", ".join(f"{k} x{v}" for k, v in sorted(report.ignored.items())) or "none"
+    print(f"read {args.gcode}: {report.lines} lines, {report.moves} moves "
+          f"({report.extrusion_moves} extruding, {report.arcs} arcs) in {read_wall:.2f} s")
+    print(f"ignored commands: {ignored}")
+    for w in report.warnings:
+        print(f"warning: {w}")
+    print(
+        f"{ds.sizes['element']} elements on {toolpath.n_layers} layers, print time "
+        f"{float(ds.attrs['print_end_time']):.1f} s, simulated {float(ds.time[-1]):.1f} s "
+        f"({ds.attrs['n_steps']} steps of <= {model.time_step * 1e3:.2f} ms), wall {wall:.2f} s, "
+        f"energy balance error {ds.attrs['energy_balance_relative_error']:.1e} -> {args.output}"
+    )
+    return 0
+
+
+def _fmt_time(seconds: float | None) -> str:
+    if seconds is None:
+        return "not in file"
+    h, rem = divmod(int(round(seconds)), 3600)
+    m, s = divmod(rem, 60)
+    return (f"{h}h {m:02d}m {s:02d}s" if h else f"{m}m {s:02d}s") + f" ({seconds:.0f} s)"
+
+
+def _cmd_inspect(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from .elements import place_elements
+    from .gcode import read_gcode_report
+
+    params = _parameters(args)
+    toolpath, r = read_gcode_report(args.gcode, params)
+    el = place_elements(toolpath)
+    ext = toolpath.extruding
+    length = toolpath.move_length
+    mm = 1e3
+    print(f"file: {args.gcode}")
+    print(f"lines: {r.lines}, moves: {r.moves} ({r.extrusion_moves} extruding, {r.arcs} arcs "
+          f"split into chords), flavor: {r.flavor or 'not stated'}")
+    lo, hi = r.extents_mm
+    print(f"extrusion extents (mm): x {lo[0]:.2f}..{hi[0]:.2f}, y {lo[1]:.2f}..{hi[1]:.2f}, "
+          f"z {lo[2]:.2f}..{hi[2]:.2f}")
+    kind = " (sequential: Z goes down between objects)" if r.sequential else ""
+    kind += " (spiral vase: Z rises while extruding)" if r.spiral else ""
+    heights = toolpath.layer_height * mm
+    print(f"layers: {toolpath.n_layers}{kind}, heights {heights.min():.3f}..{heights.max():.3f} mm")
+    if args.layers or toolpath.n_layers <= 12:
+        z_top = np.cumsum(heights)
+        counts = np.bincount(el.layer, minlength=toolpath.n_layers + 1)[1:]
+        lay_len = np.bincount(toolpath.layer[ext], weights=length[ext],
+                              minlength=toolpath.n_layers + 1)[1:]
+        for i in range(toolpath.n_layers):
+            print(f"  layer {i + 1:4d}: z {z_top[i]:8.3f} mm, height {heights[i]:.3f} mm, "
+                  f"{lay_len[i] * mm:9.1f} mm extruded, {counts[i]:6d} elements")
+    vol = toolpath.volume.sum() * 1e9
+    if r.volumetric:
+        fil = "E is volume (UltiGCode)"
+    else:
+        fil = f"filament {r.filament_diameter:g} mm ({r.filament_diameter_source})"
+    print(f"extrusion: {length[ext].sum() * mm:.1f} mm of path, {vol:.1f} mm^3 ({fil})")
+    print(f"elements: {len(el)} at layer-height spacing")
+    print(f"print time: by feed rate {_fmt_time(r.time_feedrate)}, with acceleration "
+          f"{_fmt_time(r.time_acceleration)}, slicer estimate {_fmt_time(r.header_time)}")
+    feed = toolpath.feed_rate[ext] * mm
+    if len(feed):
+        pct = np.percentile(feed, [5, 50, 95])
+        print(f"extrusion feed rate: 5%/50%/95% = {pct[0]:.0f}/{pct[1]:.0f}/{pct[2]:.0f} mm/s")
+    nozzle = ", ".join(f"{t:g}" for t in dict.fromkeys(r.nozzle_temperatures)) or "none"
+    bed = ", ".join(f"{t:g}" for t in dict.fromkeys(r.plate_temperatures)) or "none"
+    print(f"temperatures (C): nozzle {nozzle}; bed {bed}")
+    print(f"fan: {r.fan_commands} M106/M107 commands, at most {r.fan_max * 100:.0f}%")
+    used = ", ".join(f"{k} x{v}" for k, v in sorted(r.commands.items()))
+    print(f"commands: {used}")
+    ignored = ", ".join(f"{k} x{v}" for k, v in sorted(r.ignored.items())) or "none"
+    print(f"ignored: {ignored}")
+    for w in r.warnings:
+        print(f"warning: {w}")
+    return 0
+
+
 def _cmd_plot(args: argparse.Namespace) -> int:
     from .dataset import open_result
     from .plotting import plot_result
@@ -145,7 +279,12 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    handlers = {"rectangle": _cmd_rectangle, "plot": _cmd_plot}
+    handlers = {
+        "rectangle": _cmd_rectangle,
+        "simulate": _cmd_simulate,
+        "inspect": _cmd_inspect,
+        "plot": _cmd_plot,
+    }
     try:
         return handlers[args.command](args)
     except GcodeDemError as exc:
