@@ -174,8 +174,14 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         from tqdm import tqdm
 
         end = float(model.schedule.end)
-        bar = tqdm(total=round(end, 1), unit="s sim", desc="simulating", mininterval=0.5,
-                   delay=1.0, file=sys.stderr)
+        bar = tqdm(
+            total=round(end, 1),
+            unit="s sim",
+            desc="simulating",
+            mininterval=0.5,
+            delay=1.0,
+            file=sys.stderr,
+        )
 
         def progress(t: float) -> None:
             bar.update(round(t, 1) - bar.n)
@@ -188,8 +194,10 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     save(ds, args.output)
     wall = time.perf_counter() - start
     ignored = ", ".join(f"{k} x{v}" for k, v in sorted(report.ignored.items())) or "none"
-    print(f"read {args.gcode}: {report.lines} lines, {report.moves} moves "
-          f"({report.extrusion_moves} extruding, {report.arcs} arcs) in {read_wall:.2f} s")
+    print(
+        f"read {args.gcode}: {report.lines} lines, {report.moves} moves "
+        f"({report.extrusion_moves} extruding, {report.arcs} arcs) in {read_wall:.2f} s"
+    )
     print(f"ignored commands: {ignored}")
     for w in report.warnings:
         print(f"warning: {w}")
@@ -223,11 +231,15 @@ def _cmd_inspect(args: argparse.Namespace) -> int:
     length = toolpath.move_length
     mm = 1e3
     print(f"file: {args.gcode}")
-    print(f"lines: {r.lines}, moves: {r.moves} ({r.extrusion_moves} extruding, {r.arcs} arcs "
-          f"split into chords), flavor: {r.flavor or 'not stated'}")
+    print(
+        f"lines: {r.lines}, moves: {r.moves} ({r.extrusion_moves} extruding, {r.arcs} arcs "
+        f"split into chords), flavor: {r.flavor or 'not stated'}"
+    )
     lo, hi = r.extents_mm
-    print(f"extrusion extents (mm): x {lo[0]:.2f}..{hi[0]:.2f}, y {lo[1]:.2f}..{hi[1]:.2f}, "
-          f"z {lo[2]:.2f}..{hi[2]:.2f}")
+    print(
+        f"extrusion extents (mm): x {lo[0]:.2f}..{hi[0]:.2f}, y {lo[1]:.2f}..{hi[1]:.2f}, "
+        f"z {lo[2]:.2f}..{hi[2]:.2f}"
+    )
     kind = " (sequential: Z goes down between objects)" if r.sequential else ""
     kind += " (spiral vase: Z rises while extruding)" if r.spiral else ""
     heights = toolpath.layer_height * mm
@@ -235,11 +247,14 @@ def _cmd_inspect(args: argparse.Namespace) -> int:
     if args.layers or toolpath.n_layers <= 12:
         z_top = np.cumsum(heights)
         counts = np.bincount(el.layer, minlength=toolpath.n_layers + 1)[1:]
-        lay_len = np.bincount(toolpath.layer[ext], weights=length[ext],
-                              minlength=toolpath.n_layers + 1)[1:]
+        lay_len = np.bincount(
+            toolpath.layer[ext], weights=length[ext], minlength=toolpath.n_layers + 1
+        )[1:]
         for i in range(toolpath.n_layers):
-            print(f"  layer {i + 1:4d}: z {z_top[i]:8.3f} mm, height {heights[i]:.3f} mm, "
-                  f"{lay_len[i] * mm:9.1f} mm extruded, {counts[i]:6d} elements")
+            print(
+                f"  layer {i + 1:4d}: z {z_top[i]:8.3f} mm, height {heights[i]:.3f} mm, "
+                f"{lay_len[i] * mm:9.1f} mm extruded, {counts[i]:6d} elements"
+            )
     vol = toolpath.volume.sum() * 1e9
     if r.volumetric:
         fil = "E is volume (UltiGCode)"
@@ -247,8 +262,10 @@ def _cmd_inspect(args: argparse.Namespace) -> int:
         fil = f"filament {r.filament_diameter:g} mm ({r.filament_diameter_source})"
     print(f"extrusion: {length[ext].sum() * mm:.1f} mm of path, {vol:.1f} mm^3 ({fil})")
     print(f"elements: {len(el)} at layer-height spacing")
-    print(f"print time: by feed rate {_fmt_time(r.time_feedrate)}, with acceleration "
-          f"{_fmt_time(r.time_acceleration)}, slicer estimate {_fmt_time(r.header_time)}")
+    print(
+        f"print time: by feed rate {_fmt_time(r.time_feedrate)}, with acceleration "
+        f"{_fmt_time(r.time_acceleration)}, slicer estimate {_fmt_time(r.header_time)}"
+    )
     feed = toolpath.feed_rate[ext] * mm
     if len(feed):
         pct = np.percentile(feed, [5, 50, 95])

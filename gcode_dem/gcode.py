@@ -140,7 +140,7 @@ def _number_chars(window: np.ndarray) -> np.ndarray:
     return ((window - np.uint8(48)) < 10) | (window == 46) | (window == 45) | (window == 43)
 
 
-_SEPARATORS = np.frombuffer(b" \t\r\n", np.uint8)
+_SEPARATORS = np.frombuffer(b" \t\r\n;*(", np.uint8)
 _IS_LETTER = np.zeros(256, bool)
 _IS_LETTER[np.frombuffer(_LETTERS + _LETTERS.lower(), np.uint8)] = True
 

@@ -1,0 +1,89 @@
+"""Every real slicer file of ../shared/gcode reads, and agrees with an independent reader."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+from reference_reader import expected_elements
+
+import gcode_dem as gd
+from gcode_dem.elements import place_elements
+from gcode_dem.gcode import read_gcode_report
+
+CORPUS = Path(__file__).resolve().parents[1].parent / "shared" / "gcode"
+FILES = sorted(CORPUS.glob("*.gcode")) if CORPUS.is_dir() else []
+pytestmark = pytest.mark.skipif(not FILES, reason="../shared/gcode not present")
+
+
+def readme_levels() -> dict[str, int]:
+    text = (CORPUS / "README.md").read_text()
+    out = {}
+    for m in re.finditer(r"\| `([^`]+\.gcode)` \|.*?(\d+) extrusion Z levels", text):
+        out[m.group(1)] = int(m.group(2))
+    return out
+
+
+LEVELS = readme_levels() if FILES else {}
+TIMES: dict[str, tuple[float, float, float | None]] = {}
+
+
+def test_readme_lists_every_file():
+    assert {f.name for f in FILES} == set(LEVELS)
+
+
+@pytest.mark.parametrize("path", FILES, ids=lambda p: p.name[:40])
+def test_corpus_file(path):
+    tp, report = read_gcode_report(path)
+    el = place_elements(tp)
+    # layer count as the corpus README counts extrusion Z levels
+    assert tp.n_layers == LEVELS[path.name]
+    # element count against the independent reader's extrusion length / layer height
+    expected, levels, pts = expected_elements(str(path))
+    assert levels == LEVELS[path.name]
+    assert len(el) == pytest.approx(expected, rel=0.02)
+    # centres inside the file's extrusion extents
+    pts = np.array(pts) * 1e-3
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    tol = 1e-9
+    assert np.all(el.position[:, :2] >= lo[:2] - tol) and np.all(el.position[:, :2] <= hi[:2] + tol)
+    assert np.all(el.position[:, 2] > 0) and np.all(el.position[:, 2] < hi[2])
+    assert np.all(np.diff(el.deposition_time) >= 0)
+    assert np.all(el.volume > 0)
+    # print time by feed rate and the slicer's estimate, side by side
+    TIMES[path.name] = (report.time_feedrate, report.time_acceleration, report.header_time)
+    if report.header_time:
+        assert 0.6 < report.time_feedrate / report.header_time < 1.3
+        assert 0.6 < report.time_acceleration / report.header_time < 1.3
+        assert report.time_acceleration >= report.time_feedrate
+
+
+def test_print_times_table(capsys):
+    """Prints the feed-rate and acceleration times beside the slicer's estimates."""
+    rows = []
+    for path in FILES:
+        _, r = read_gcode_report(path)
+        rows.append((path.name, r.time_feedrate, r.time_acceleration, r.header_time))
+    with capsys.disabled():
+        print("\nfile | feed rate (s) | acceleration (s) | slicer estimate (s)")
+        for name, f, a, h in rows:
+            print(f"{name[:60]} | {f:.0f} | {a:.0f} | {h if h is None else round(h)}")
+    assert len(rows) == len(FILES)
+
+
+def test_rectangle_gcode_reads_back_identically(tmp_path):
+    tp = gd.paper_dataset(1)
+    path = tmp_path / "d1.gcode"
+    gd.write_gcode(tp, path)
+    back = gd.read_gcode(path)
+    m1, m2 = gd.build_model(tp), gd.build_model(back)
+    assert len(m1.elements) == len(m2.elements) == 1500
+    assert np.allclose(m1.elements.position, m2.elements.position, atol=1e-12)
+    assert np.allclose(m1.deposition_time, m2.deposition_time, atol=1e-9)
+    for attr in ("first", "second", "face_first", "face_second", "kind", "plate"):
+        assert np.array_equal(getattr(m1.contacts, attr), getattr(m2.contacts, attr)), attr
+    assert np.allclose(m1.network.capacity, m2.network.capacity, rtol=1e-6)
+    assert m2.params.plate_temperature == pytest.approx(333.0)
+    assert np.allclose(m2.deposition_temperature, 493.0)
