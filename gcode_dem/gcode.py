@@ -292,7 +292,9 @@ def _commands(tok: _Tokens, buf: bytes) -> _Lines:
     letter[lines_with[cmd_ok]] = fl[cmd_ok]
     number[lines_with[cmd_ok]] = tok.value[first_idx[has_first]][cmd_ok]
     # a line whose first word is a letter glued to more letters is a name (macro)
-    name_lines = lines_with[~cmd_ok]
+    # lines of names without a command word: Klipper macros and the like
+    name_lines = np.unique(tok.name_line)
+    name_lines = name_lines[letter[name_lines] == 0]
 
     is_cmd_tok = np.zeros(len(tok.line), bool)
     is_cmd_tok[first_idx[has_first][cmd_ok]] = True
@@ -680,7 +682,22 @@ def read_gcode_report(
     report.extents_mm = np.array([ext_pts.min(axis=0), ext_pts.max(axis=0)])
     _check_cut_off(report, code, mv["line"], extruding, tok.n_lines)
 
-    # ---- one continuous polyline: insert a jump where a move does not start at the last end
+    # ---- one continuous polyline: where a move does not start at the last end (G28 homing)
+    # a zero-time travel joins them
+    jump = np.flatnonzero(np.any(start[1:] != end[:-1], axis=1)) + 1
+    if len(jump):
+
+        def join(values, fill):
+            return np.insert(values, jump, fill, axis=0)
+
+        end = join(end, start[jump])
+        duration = join(duration, 0.0)
+        feed = join(feed, feed[jump])
+        volume_mm3 = join(volume_mm3, 0.0)
+        layer = join(layer, 0)
+        nozzle = join(nozzle, np.nan)
+        fan = join(fan, fan[jump])
+        feature = join(feature, -1)
     vertices = np.concatenate([start[:1], end]) * MM
     time = np.concatenate([[0.0], np.cumsum(duration)])
     warnings = tuple(report.warnings)
@@ -739,6 +756,7 @@ def _moves(idx, st: _State, lines: _Lines, X, Y, Z, E, F, e_rel_with_g91) -> dic
         st.e_logical = float(e_log[-1])
     else:
         de = np.nan_to_num(ev) * st.scale
+        st.e_logical += float(np.nansum(ev))  # the position G90/M82 continue from
     feed = _ffill(F[idx] * st.scale / 60.0, st.feed)
     st.feed = float(feed[-1])
     st.pos = end[-1].copy()

@@ -55,6 +55,7 @@ def read(path: str) -> tuple[list[tuple[float, float]], list[list[float]]]:
                         e = w["E"]
                     else:
                         de = w["E"] * scale
+                        e += w["E"]
                 if head in ("G0", "G00", "G1", "G01"):
                     length = math.dist(pos, new)
                     samples = [pos, new]
