@@ -1,7 +1,9 @@
 """Speed figures: `make bench`.
 
 For each of the paper's datasets, in a fresh process each: elements, steps, wall time of
-the stepping (median of several runs), whole-pipeline wall time and peak resident memory.
+the stepping (median of several runs), model build time and peak resident memory. Then the
+G-code reader on a generated 1,000,000-line PrusaSlicer-like file: lines per second and
+peak resident memory.
 """
 
 from __future__ import annotations
@@ -13,6 +15,9 @@ import statistics
 import subprocess
 import sys
 import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
 def one(dataset: int, repeats: int) -> dict:
@@ -38,13 +43,42 @@ def one(dataset: int, repeats: int) -> dict:
     }
 
 
+def reader(n_lines: int, repeats: int) -> dict:
+    import tempfile
+
+    from prusa_like import write
+
+    from gcode_dem.gcode import read_gcode_report
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = f"{tmp}/prusa_like.gcode"
+        write(path, n_lines)
+        walls = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            _, report = read_gcode_report(path)
+            walls.append(time.perf_counter() - start)
+    return {
+        "lines": report.lines,
+        "moves": report.moves,
+        "wall_median_s": statistics.median(walls),
+        "wall_min_s": min(walls),
+        "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+    }
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--one", type=int, help=argparse.SUPPRESS)
+    ap.add_argument("--reader", type=int, help=argparse.SUPPRESS)
+    ap.add_argument("--reader-lines", type=int, default=1_000_000)
     args = ap.parse_args()
     if args.one:
         print(json.dumps(one(args.one, args.repeats)))
+        return 0
+    if args.reader:
+        print(json.dumps(reader(args.reader, args.repeats)))
         return 0
     print("paper datasets, forward Euler at the deposition interval, print + cooldown")
     print(
@@ -71,6 +105,24 @@ def main() -> int:
         f"target: stepping under {target:.1f} s per dataset -> "
         f"{'met' if worst < target else 'NOT met'} (worst median {worst:.3f} s)"
     )
+
+    print(
+        f"\nG-code reader, generated PrusaSlicer-like file of {args.reader_lines:,} lines "
+        f"(median of {args.repeats}, fresh process)"
+    )
+    cmd = [sys.executable, __file__, "--reader", str(args.reader_lines)]
+    out = subprocess.run(
+        [*cmd, "--repeats", str(args.repeats)], capture_output=True, text=True, check=True
+    )
+    r = json.loads(out.stdout)
+    rate = r["lines"] / r["wall_median_s"]
+    print(
+        f"{r['lines']:,} lines, {r['moves']:,} moves: median {r['wall_median_s']:.2f} s "
+        f"(min {r['wall_min_s']:.2f} s) = {rate:,.0f} lines/s "
+        f"(best {r['lines'] / r['wall_min_s']:,.0f}); peak RSS {r['peak_rss_mib']:.0f} MiB"
+    )
+    floor = 500_000
+    print(f"target: at least {floor:,} lines/s -> {'met' if rate >= floor else 'NOT met'}")
     return 0
 
 

@@ -35,9 +35,10 @@ from .toolpath import Toolpath
 MM = 1e-3
 #: Coordinates beyond this (mm, after unit conversion) imply wrong units: no printer is 10 m.
 MAX_COORDINATE_MM = 10_000.0
-_MAX_NUMBER_CHARS = 16
+_MAX_NUMBER_CHARS = 12  # longer numbers take the (slow, exact) Python path
 _LETTERS = b"ABCDEFGHIJKLMNOPQRSTUVWXYZ"
-_AXES = "XYZEFIJRSPT"  # words whose values the reader keeps (T: M104 T<n> tool index)
+_AXES = "XYZEFIJRSPT"
+_INVALID_NUMBER = 99999  # tenths: command numbers of 10000 and more, or negative  # words whose values the reader keeps (T: M104 T<n> tool index)
 
 
 class GcodeError(GcodeDemError):
@@ -217,25 +218,39 @@ def _tokenise(buf: bytes, name: str) -> _Tokens:
     window = np.lib.stride_tricks.sliding_window_view(a, width)[letters + 1]
     # (the byte at a line's code end is ';', '*', a newline or padding: never a number)
     is_num = _number_chars(window)
-    too_long = is_num.all(axis=1)
-    run = np.where(too_long, width, np.argmin(is_num, axis=1))
+    run = np.argmin(is_num, axis=1)
+    too_long = (run == 0) & is_num[:, 0]  # argmin of an all-number row is 0 too
+    run[too_long] = width
     # what follows the number must end the word: a separator or the next word's letter;
     # an exponent ('1.5e-3') is left to the slow path
     after = np.take_along_axis(window, np.minimum(run, width - 1)[:, None], axis=1)[:, 0]
     slow = too_long | (((after | 32) == 101) & (run > 0))
     trailing_junk = ~slow & ~_IS_LETTER[after] & ~np.isin(after, _SEPARATORS)
-    window *= np.arange(width, dtype=np.int64)[None, :] < run[:, None]
-    strings = window.view(f"S{width}").ravel()
     value = np.full(k, np.nan)
-    has = (run > 0) & ~slow
     bad = trailing_junk.copy()
-    if has.any():
+    has = (run > 0) & ~slow
+    # small whole numbers (G1, M104, F1800, S255: a third of all words) by arithmetic
+    digits = window[:, :4] - np.uint8(48)
+    small = has & (run <= 4)
+    for j in range(4):
+        small &= (digits[:, j] < 10) | (j >= run)
+    idx = np.flatnonzero(small)
+    d, r = digits[idx].astype(np.float64), run[idx]
+    whole = d[:, 0]
+    for j in range(1, 4):
+        whole = np.where(j < r, whole * 10 + d[:, j], whole)
+    value[idx] = whole
+    rest = np.flatnonzero(has & ~small)
+    if len(rest):
+        sub = window[rest]
+        sub *= np.arange(width)[None, :] < run[rest, None]
+        strings = sub.view(f"S{width}").ravel()
         try:
-            value[has] = strings[has].astype(np.float64)
+            value[rest] = strings.astype(np.float64)
         except ValueError:
-            for i in np.flatnonzero(has):
+            for i, text in zip(rest, strings, strict=True):
                 try:
-                    value[i] = float(strings[i])
+                    value[i] = float(text)
                 except ValueError:
                     bad[i] = True
     for i in np.flatnonzero(slow):
@@ -404,11 +419,10 @@ def read_gcode_report(
 
     # ---- classify lines
     letter, number = lines.letter, lines.number
-    code = np.where(
-        letter > 0,
-        letter.astype(np.int64) * 100000 + np.round(np.nan_to_num(number) * 10).astype(np.int64),
-        -1,
-    )
+    # code = letter * 100000 + 10 * number; numbers outside 0..9999.9 share one bucket
+    tenths = np.round(np.nan_to_num(number) * 10)
+    tenths = np.where((tenths >= 0) & (tenths < _INVALID_NUMBER), tenths, _INVALID_NUMBER)
+    code = np.where(letter > 0, letter.astype(np.int64) * 100000 + tenths.astype(np.int64), -1)
     G = ord("G") * 100000
     M = ord("M") * 100000
     move_codes = np.array([G, G + 10, G + 20, G + 30])
@@ -678,8 +692,8 @@ def read_gcode_report(
 
     report.moves = len(length)
     report.extrusion_moves = int(extruding.sum())
-    ext_pts = np.concatenate([start[extruding], end[extruding]])
-    report.extents_mm = np.array([ext_pts.min(axis=0), ext_pts.max(axis=0)])
+    cols = [np.concatenate([start[extruding, i], end[extruding, i]]) for i in range(3)]
+    report.extents_mm = np.array([[c.min() for c in cols], [c.max() for c in cols]])
     _check_cut_off(report, code, mv["line"], extruding, tok.n_lines)
 
     # ---- one continuous polyline: where a move does not start at the last end (G28 homing)
@@ -734,6 +748,9 @@ def _command_counts(code: np.ndarray) -> Counter:
     out: Counter = Counter()
     for v, c in zip(values.tolist(), counts.tolist(), strict=True):
         letter, tenths = divmod(v, 100000)
+        if tenths == _INVALID_NUMBER:
+            out[f"{chr(letter)}<number out of range>"] += c
+            continue
         number = tenths // 10 if tenths % 10 == 0 else tenths / 10
         out[f"{chr(letter)}{number}"] += c
     return out
@@ -860,10 +877,10 @@ def _trapezoid_times(seg, length, feed, accel, jerk) -> np.ndarray:
     Junction speed between two moves: the slower move's speed scaled by how straight the
     junction is, at least the jerk speed; a first approximation of a firmware planner.
     """
-    n = len(length)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        unit = np.where(length[:, None] > 0, seg / length[:, None], 0.0)
-    cos = (unit[:-1] * unit[1:]).sum(axis=1) if n > 1 else np.empty(0)
+    sx, sy, sz = seg[:, 0], seg[:, 1], seg[:, 2]
+    dot = sx[:-1] * sx[1:] + sy[:-1] * sy[1:] + sz[:-1] * sz[1:]
+    norm = length[:-1] * length[1:]
+    cos = np.divide(dot, norm, out=np.zeros_like(dot), where=norm > 0)
     v_pair = np.minimum(feed[:-1], feed[1:])
     v_junction = np.maximum(np.minimum(v_pair, jerk), v_pair * np.clip(cos, 0.0, 1.0))
     v_in = np.concatenate([[0.0], v_junction])
