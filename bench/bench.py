@@ -48,19 +48,21 @@ def reader(n_lines: int, repeats: int) -> dict:
 
     from prusa_like import write
 
-    from gcode_dem.gcode import read_gcode_report
+    from gcode_dem import read_gcode
 
     with tempfile.TemporaryDirectory() as tmp:
         path = f"{tmp}/prusa_like.gcode"
         write(path, n_lines)
+        with open(path, "rb") as fh:
+            lines = fh.read().count(b"\n")
         walls = []
         for _ in range(repeats):
             start = time.perf_counter()
-            _, report = read_gcode_report(path)
+            toolpath = read_gcode(path)  # file to Toolpath, as `simulate` reads it
             walls.append(time.perf_counter() - start)
     return {
-        "lines": report.lines,
-        "moves": report.moves,
+        "lines": lines,
+        "moves": toolpath.n_moves,
         "wall_median_s": statistics.median(walls),
         "wall_min_s": min(walls),
         "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,

@@ -313,17 +313,17 @@ def _commands(tok: _Tokens, buf: bytes) -> _Lines:
 
     is_cmd_tok = np.zeros(len(tok.line), bool)
     is_cmd_tok[first_idx[has_first][cmd_ok]] = True
-    words: dict[str, np.ndarray] = {}
-    present: dict[str, np.ndarray] = {}
-    for ch in _AXES:
-        sel = (tok.letter == ord(ch)) & ~is_cmd_tok
-        vals = np.full(n, np.nan)
-        pres = np.zeros(n, bool)
-        # last occurrence wins if a word repeats on a line
-        vals[tok.line[sel]] = tok.value[sel]
-        pres[tok.line[sel]] = True
-        words[ch] = vals
-        present[ch] = pres
+    # every kept word in one scatter: a (line, letter) table
+    column = np.full(256, -1, np.int64)
+    column[np.frombuffer(_AXES.encode(), np.uint8)] = np.arange(len(_AXES))
+    col = column[tok.letter]
+    sel = (col >= 0) & ~is_cmd_tok
+    table = np.full((n, len(_AXES)), np.nan)
+    seen = np.zeros((n, len(_AXES)), bool)
+    table[tok.line[sel], col[sel]] = tok.value[sel]  # a repeated word: the last one wins
+    seen[tok.line[sel], col[sel]] = True
+    words = {ch: table[:, i] for i, ch in enumerate(_AXES)}
+    present = {ch: seen[:, i] for i, ch in enumerate(_AXES)}
     return _Lines(letter, number, words, present, name_lines)
 
 
@@ -391,15 +391,24 @@ def read_gcode(
     Raises :class:`GcodeError` (one line: file, line number, problem, text) on input that
     cannot be a print; recoverable oddities become ``Toolpath.warnings``.
     """
-    toolpath, _ = read_gcode_report(source, params)
+    params = params or Parameters()
+    toolpath, _ = read_gcode_report(
+        source, params, acceleration_time=params.timing == "acceleration"
+    )
     return toolpath
 
 
 def read_gcode_report(
     source: str | Path | BinaryIO | TextIO,
     params: Parameters | None = None,
+    *,
+    acceleration_time: bool = True,
 ) -> tuple[Toolpath, ReadReport]:
-    """:func:`read_gcode` plus a :class:`ReadReport` of what was seen."""
+    """:func:`read_gcode` plus a :class:`ReadReport` of what was seen.
+
+    ``acceleration_time``: also time the moves with trapezoidal profiles (always done when
+    ``params.timing`` is ``"acceleration"``).
+    """
     params = params or Parameters()
     buf, name = _load(source)
     _check_text(buf, name)
@@ -616,7 +625,7 @@ def read_gcode_report(
     # ---- arcs into chords
     report.arcs = int(mv["arc"].sum())
     if report.arcs:
-        mv = _expand_arcs(mv, params.arc_tolerance / MM, name, buf, tok)
+        mv = _expand_arcs(mv, lines, params.arc_tolerance / MM, name, buf, tok)
 
     start, end = mv["start"], mv["end"]
     if np.abs(end).max() > MAX_COORDINATE_MM:
@@ -664,9 +673,12 @@ def read_gcode_report(
         feed = np.where(np.isnan(feed), params.extruder_speed / MM, feed)
     feed = np.maximum(feed, 1e-6)
     t_feed = length / feed
-    t_acc = _trapezoid_times(
-        seg, length, feed, np.where(extruding, accel["print"], accel["travel"]), jerk
-    )
+    if acceleration_time or params.timing == "acceleration":
+        t_acc = _trapezoid_times(
+            seg, length, feed, np.where(extruding, accel["print"], accel["travel"]), jerk
+        )
+    else:
+        t_acc = np.full(len(length), np.nan)
     # dwells: zero-length pauses inserted before the move that follows them
     dwell_time = np.zeros(len(length))
     if dwell:
@@ -787,19 +799,22 @@ def _moves(idx, st: _State, lines: _Lines, X, Y, Z, E, F, e_rel_with_g91) -> dic
         "feed": feed,
         "arc": arc,
         "cw": num == 2,
-        "I": np.nan_to_num(lines.words["I"][idx]) * st.scale,
-        "J": np.nan_to_num(lines.words["J"][idx]) * st.scale,
-        "R": lines.words["R"][idx] * st.scale,
+        "scale": np.full(n, st.scale),
     }
 
 
-def _expand_arcs(mv: dict, tol_mm: float, name: str, buf: bytes, tok: _Tokens) -> dict:
+def _expand_arcs(
+    mv: dict, lines: _Lines, tol_mm: float, name: str, buf: bytes, tok: _Tokens
+) -> dict:
     """Replace each G2/G3 move by chords within ``tol_mm`` of the arc."""
     arc = mv["arc"]
     a_idx = np.flatnonzero(arc)
     s, e = mv["start"][a_idx], mv["end"][a_idx]
     cw = mv["cw"][a_idx]
-    i_, j_, r_ = mv["I"][a_idx], mv["J"][a_idx], mv["R"][a_idx]
+    a_line, a_scale = mv["line"][a_idx], mv["scale"][a_idx]
+    i_ = np.nan_to_num(lines.words["I"][a_line]) * a_scale
+    j_ = np.nan_to_num(lines.words["J"][a_line]) * a_scale
+    r_ = lines.words["R"][a_line] * a_scale
     # centre from I/J, or from R (positive: the shorter arc)
     centre = s[:, :2] + np.stack([i_, j_], axis=1)
     use_r = ~np.isnan(r_) & (i_ == 0) & (j_ == 0)
