@@ -37,8 +37,8 @@ MM = 1e-3
 MAX_COORDINATE_MM = 10_000.0
 _MAX_NUMBER_CHARS = 12  # longer numbers take the (slow, exact) Python path
 _LETTERS = b"ABCDEFGHIJKLMNOPQRSTUVWXYZ"
-_AXES = "XYZEFIJRSPT"
-_INVALID_NUMBER = 99999  # tenths: command numbers of 10000 and more, or negative  # words whose values the reader keeps (T: M104 T<n> tool index)
+_AXES = "XYZEFIJRSPT"  # words whose values the reader keeps (T: M104 T<n>)
+_INVALID_NUMBER = 99999  # tenths: command numbers of 10000 and more, or negative
 
 
 class GcodeError(GcodeDemError):
