@@ -48,8 +48,12 @@ def test_hot_room_sample_runs():
 
 def test_readme_python_example_runs(tmp_path, monkeypatch):
     text = (ROOT / "README.md").read_text()
-    block = re.search(r"```python\n(.*?)```", text, re.S).group(1)
+    blocks = re.findall(r"```python\n(.*?)```", text, re.S)
+    assert len(blocks) >= 2
+    (tmp_path / "samples").symlink_to(ROOT / "samples")
     monkeypatch.chdir(tmp_path)
     namespace: dict = {}
-    exec(compile(block, "README.md", "exec"), namespace)
+    for block in blocks:  # each block may use the names of the ones before it
+        exec(compile(block, "README.md", "exec"), namespace)
     assert (tmp_path / "part.nc").is_file()
+    assert "Perimeter" in set(namespace["ds"].feature.values)
