@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import re
 from pathlib import Path
 
@@ -13,7 +14,10 @@ import gcode_dem as gd
 from gcode_dem.elements import place_elements
 from gcode_dem.gcode import read_gcode_report
 
-CORPUS = Path(__file__).resolve().parents[1].parent / "shared" / "gcode"
+# the corpus lies beside the clone (../shared/gcode), as on every machine here
+CORPUS = Path(
+    os.environ.get("GCODE_DEM_CORPUS", Path(__file__).resolve().parents[2] / "shared" / "gcode")
+)
 FILES = sorted(CORPUS.glob("*.gcode")) if CORPUS.is_dir() else []
 pytestmark = pytest.mark.skipif(not FILES, reason="../shared/gcode not present")
 
