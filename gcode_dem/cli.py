@@ -125,7 +125,6 @@ def _parameters(args: argparse.Namespace) -> Parameters:
 
 
 def _cmd_rectangle(args: argparse.Namespace) -> int:
-    from .dataset import save
     from .simulation import build_model, run_model
     from .toolpath import paper_dataset, rectangle, write_gcode
 
@@ -144,8 +143,7 @@ def _cmd_rectangle(args: argparse.Namespace) -> int:
     if args.gcode:
         write_gcode(toolpath, args.gcode, params)
     model = build_model(toolpath, params)
-    ds = run_model(model)
-    save(ds, args.output)
+    ds = run_model(model, output=args.output)
     wall = time.perf_counter() - start
     at_end = ds.temperature.sel(time=ds.attrs["print_end_time"])
     print(
@@ -159,7 +157,6 @@ def _cmd_rectangle(args: argparse.Namespace) -> int:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from .dataset import save
     from .gcode import read_gcode_report
     from .simulation import build_model, run_model
 
@@ -187,11 +184,10 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             bar.update(round(t, 1) - bar.n)
 
     try:
-        ds = run_model(model, progress)
+        ds = run_model(model, progress, output=args.output)
     finally:
         if bar is not None:
             bar.close()
-    save(ds, args.output)
     wall = time.perf_counter() - start
     ignored = ", ".join(f"{k} x{v}" for k, v in sorted(report.ignored.items())) or "none"
     print(

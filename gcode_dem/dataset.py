@@ -40,12 +40,136 @@ class MemorySink:
         self.plate.append(plate_temperature)
 
 
+TEMPERATURE_ATTRS = {"units": "K", "long_name": "element temperature (NaN before deposition)"}
+PLATE_ATTRS = {"units": "K", "long_name": "build plate temperature"}
+TIME_ATTRS = {"units": "s", "long_name": "time since the first deposition"}
+ELEMENT_ATTRS = {"units": "1", "long_name": "element index in deposition order"}
+
+Fields = dict[str, tuple[np.ndarray, str, str]]  # name -> (values (n,), units, long_name)
+
+
+class NetCDFSink:
+    """Writes frames to a NetCDF file as they come (see :class:`gcode_dem.stepper.FrameSink`).
+
+    Frames are buffered a chunk at a time (at most ~32 MB, whatever the run's length), so
+    memory does not grow with the number of frames; the time dimension is unlimited,
+    temperatures are chunked along time and element and zlib-compressed. The file lives under
+    a temporary name until :meth:`finish` renames it; :meth:`abort` removes it.
+    """
+
+    CHUNK_BYTES = 32 << 20
+
+    def __init__(
+        self,
+        path: str | Path,
+        element_coords: Fields,
+        *,
+        float32: bool = False,
+        complevel: int = 4,
+    ) -> None:
+        import netCDF4
+
+        self.path = Path(path)
+        if self.path.is_dir():
+            raise OutputError(f"{self.path}: is a directory")
+        self._atomic = atomic_path(self.path)
+        self._tmp = self._atomic.__enter__()
+        n = len(next(iter(element_coords.values()))[0])
+        dtype = np.float32 if float32 else np.float64
+        self._dtype = dtype
+        self._rows = max(1, min(256, self.CHUNK_BYTES // max(1, n * np.dtype(dtype).itemsize)))
+        try:
+            nc = netCDF4.Dataset(self._tmp, "w", format="NETCDF4")
+        except OSError as exc:
+            self._atomic.__exit__(type(exc), exc, None)
+            raise OutputError(f"{self.path}: cannot write ({exc})") from None
+        self._nc = nc
+        nc.createDimension("time", None)
+        nc.createDimension("element", n)
+        t = nc.createVariable("time", "f8", ("time",), chunksizes=(1024,))
+        t.setncatts(TIME_ATTRS)
+        e = nc.createVariable("element", "i8", ("element",))
+        e.setncatts(ELEMENT_ATTRS)
+        e[:] = np.arange(n)
+        names = list(element_coords)
+        for name, (values, units, long_name) in element_coords.items():
+            values = np.asarray(values)
+            if values.dtype == object:
+                var = nc.createVariable(name, str, ("element",))
+                var[:] = values.astype(object)
+            else:
+                var = nc.createVariable(name, values.dtype, ("element",))
+                var[:] = values
+            var.setncatts({"units": units, "long_name": long_name})
+        self._coordinates = " ".join(names)
+        kw = {"zlib": complevel > 0, "complevel": max(complevel, 1), "fill_value": dtype(np.nan)}
+        self._temp = nc.createVariable(
+            "temperature", dtype, ("time", "element"), chunksizes=(self._rows, n), **kw
+        )
+        self._temp.setncatts({**TEMPERATURE_ATTRS, "coordinates": self._coordinates})
+        self._plate = nc.createVariable("plate_temperature", "f8", ("time",), chunksizes=(1024,))
+        self._plate.setncatts(PLATE_ATTRS)
+        self._buffer = np.empty((self._rows, n), dtype)
+        self._times: list[float] = []
+        self._plates: list[float] = []
+        self._written = 0
+
+    def write(self, time: float, temperature: np.ndarray, plate_temperature: float) -> None:
+        self._buffer[len(self._times)] = temperature
+        self._times.append(time)
+        self._plates.append(plate_temperature)
+        if len(self._times) == self._rows:
+            self._flush()
+
+    def _flush(self) -> None:
+        k = len(self._times)
+        if not k:
+            return
+        lo, hi = self._written, self._written + k
+        self._temp[lo:hi, :] = self._buffer[:k]
+        self._nc.variables["time"][lo:hi] = np.asarray(self._times)
+        self._plate[lo:hi] = np.asarray(self._plates)
+        self._written = hi
+        self._times.clear()
+        self._plates.clear()
+        self._nc.sync()
+
+    def finish(self, element_vars: Fields, attrs: dict[str, Any]) -> Path:
+        """Write per-element results and attributes, close, rename into place."""
+        try:
+            self._flush()
+            for name, (values, units, long_name) in element_vars.items():
+                var = self._nc.createVariable(name, "f8", ("element",), fill_value=np.nan)
+                var[:] = values
+                var.setncatts(
+                    {"units": units, "long_name": long_name, "coordinates": self._coordinates}
+                )
+            self._nc.setncatts(attrs)
+            self._nc.close()
+        except BaseException as exc:
+            self.abort(exc)
+            raise
+        self._atomic.__exit__(None, None, None)
+        return self.path
+
+    def abort(self, exc: BaseException | None = None) -> None:
+        """Close and remove the temporary file."""
+        import contextlib
+
+        with contextlib.suppress(Exception):
+            self._nc.close()
+        err = exc or RuntimeError("aborted")
+        with contextlib.suppress(BaseException):
+            self._atomic.__exit__(type(err), err, None)
+
+
 def build_dataset(
     sink: MemorySink,
-    element_coords: dict[str, tuple[np.ndarray, str, str]],
+    element_coords: Fields,
     attrs: dict[str, Any],
+    element_vars: Fields | None = None,
 ) -> xr.Dataset:
-    """Assemble the result.
+    """Assemble the result in memory.
 
     Parameters
     ----------
@@ -55,6 +179,8 @@ def build_dataset(
         ``name -> (values of shape (n,), units, long_name)`` for coordinates on ``element``.
     attrs : dict
         Global attributes.
+    element_vars : dict, optional
+        Per-element data variables, same form.
     """
     import xarray as xr
 
@@ -74,23 +200,13 @@ def build_dataset(
     }
     for name, (values, units, long_name) in element_coords.items():
         coords[name] = ("element", values, {"units": units, "long_name": long_name})
-    ds = xr.Dataset(
-        {
-            "temperature": (
-                ("time", "element"),
-                temperature,
-                {"units": "K", "long_name": "element temperature (NaN before deposition)"},
-            ),
-            "plate_temperature": (
-                "time",
-                np.asarray(sink.plate),
-                {"units": "K", "long_name": "build plate temperature"},
-            ),
-        },
-        coords=coords,
-        attrs=attrs,
-    )
-    return ds
+    data = {
+        "temperature": (("time", "element"), temperature, dict(TEMPERATURE_ATTRS)),
+        "plate_temperature": ("time", np.asarray(sink.plate, dtype=np.float64), dict(PLATE_ATTRS)),
+    }
+    for name, (values, units, long_name) in (element_vars or {}).items():
+        data[name] = ("element", values, {"units": units, "long_name": long_name})
+    return xr.Dataset(data, coords=coords, attrs=attrs)
 
 
 def save(ds: xr.Dataset, path: str | Path) -> Path:
@@ -107,13 +223,17 @@ def save(ds: xr.Dataset, path: str | Path) -> Path:
 
 
 def open_result(path: str | Path) -> xr.Dataset:
-    """Open a saved result (lazily, as xarray does)."""
+    """Open a saved result lazily: nothing is read until used; with dask installed, as
+    dask arrays in the file's chunks (so results larger than memory can be reduced)."""
+    import importlib.util
+
     import xarray as xr
 
     path = Path(path)
     if not path.is_file():
         raise GcodeDemError(f"{path}: no such result file")
+    chunks = {} if importlib.util.find_spec("dask") is not None else None
     try:
-        return xr.open_dataset(path, engine="netcdf4")
+        return xr.open_dataset(path, engine="netcdf4", chunks=chunks)
     except (OSError, ValueError) as exc:
         raise GcodeDemError(f"{path}: not a gcode-dem NetCDF result ({exc})") from None

@@ -34,6 +34,9 @@ UNITS: dict[str, str] = {
     "characteristic_length_ratio": "1",
     "contact_area_fraction": "1",
     "contact_tolerance": "1",
+    "glass_transition_temperature": "K",
+    "output_float32": "1",
+    "output_complevel": "1",
     "filament_diameter": "m",
     "default_filament_diameter": "m",
     "element_capacity": "1",
@@ -129,6 +132,10 @@ class Parameters:
     junction_speed: float = 0.008
     """Speed kept through a sharp corner (jerk) unless the file sets M205, m/s."""
 
+    glass_transition_temperature: float = 333.15
+    """Glass transition temperature of PLA, K (60 C; 55-65 C in Farah, Anderson & Langer,
+    Adv. Drug Deliv. Rev. 107, 2016). Elements above it can still weld."""
+
     # --- numerics and output ---
     time_step: float | None = None
     """Largest forward-Euler step, s. ``None``: the deposition interval (spacing / speed),
@@ -141,6 +148,10 @@ class Parameters:
     """Time simulated after the last deposition, s. ``None``: until the plate is at ambient."""
     minimum_cooldown: float = 60.0
     """Cooldown used by default when the plate needs no cooling (plate at ambient), s."""
+    output_float32: bool = False
+    """Store temperatures as float32 in NetCDF files (half the size, 0.03 mK resolution)."""
+    output_complevel: int = 4
+    """zlib compression level of NetCDF output, 0 (none) to 9."""
 
     def __post_init__(self) -> None:
         self.validate()
@@ -166,6 +177,8 @@ class Parameters:
                 continue
             if isinstance(value, bool) or not isinstance(value, int | float):
                 raise ParameterError(f.name, f"must be a number, got {value!r}")
+            if f.name in _INTEGERS and not float(value).is_integer():
+                raise ParameterError(f.name, f"must be a whole number, got {value!r}")
             if not math.isfinite(value):
                 raise ParameterError(f.name, f"must be finite, got {value!r}")
         positive = (
@@ -173,6 +186,7 @@ class Parameters:
             "layer_height",
             "deposition_temperature",
             "ambient_temperature",
+            "glass_transition_temperature",
             "specific_heat",
             "density",
             "plate_temperature",
@@ -196,6 +210,8 @@ class Parameters:
         for name in ("plate_cooling_rate", "convection_coefficient"):
             if getattr(self, name) < 0:
                 raise ParameterError(name, f"must not be negative, got {getattr(self, name)!r}")
+        if self.output_complevel not in range(10):
+            raise ParameterError("output_complevel", "must be a whole number from 0 to 9")
         if self.filament_diameter is not None and self.filament_diameter <= 0:
             raise ParameterError("filament_diameter", "must be positive")
         if self.fan_convection_coefficient < 0:
@@ -287,6 +303,7 @@ class Parameters:
 
 _BOOLEANS = (
     "radiation",
+    "output_float32",
     "deposition_temperature_from_file",
     "plate_temperature_from_file",
     "positioning_sets_extruder",
@@ -295,6 +312,9 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "element_capacity": ("extruded", "sphere"),
     "timing": ("feedrate", "acceleration"),
 }
+
+
+_INTEGERS = ("output_complevel",)
 
 
 def parse_assignment(text: str) -> tuple[str, str]:
@@ -309,6 +329,14 @@ def _coerce(name: str, value: Any) -> Any:
     """Turn a TOML or command-line value into the parameter's type."""
     if name in _CHOICES:
         return str(value).strip().lower()
+    if name in _INTEGERS:
+        try:
+            number = float(value)
+        except (TypeError, ValueError):
+            raise ParameterError(name, f"must be a whole number, got {value!r}") from None
+        if not number.is_integer():
+            raise ParameterError(name, f"must be a whole number, got {value!r}")
+        return int(number)
     if not isinstance(value, str):
         if name in _BOOLEANS or isinstance(value, bool) or value is None:
             return value

@@ -13,12 +13,21 @@ import numpy as np
 
 from . import __version__
 from .contacts import Contacts, find_contacts
-from .dataset import MemorySink, build_dataset
+from .dataset import Fields, MemorySink, build_dataset
 from .elements import Elements, place_elements
 from .errors import GcodeDemError
 from .network import Network, build_network
 from .parameters import Parameters
-from .stepper import INSTANT_NAMES, EnergyBalance, Schedule, choose_time_step, make_schedule, run
+from .stepper import (
+    INSTANT_NAMES,
+    REHEAT_TOLERANCE,
+    ElementRecord,
+    EnergyBalance,
+    Schedule,
+    choose_time_step,
+    make_schedule,
+    run,
+)
 from .toolpath import Toolpath, check_toolpath
 
 if TYPE_CHECKING:
@@ -124,6 +133,7 @@ def simulate(
     params: Parameters | None = None,
     *,
     progress: Callable[[float], None] | None = None,
+    output: str | Path | None = None,
 ) -> xr.Dataset:
     """Simulate the thermal history of a print.
 
@@ -136,6 +146,8 @@ def simulate(
         Table 1 of the paper by default.
     progress : callable, optional
         Called with the simulated time (s) after each event.
+    output : path, optional
+        Stream the result to this NetCDF file and return it opened lazily.
 
     Returns
     -------
@@ -151,26 +163,54 @@ def simulate(
 
         source = read_gcode(source, params)
     model = build_model(source, params)
-    return run_model(model, progress=progress)
+    return run_model(model, progress=progress, output=output)
 
 
-def run_model(model: Model, progress: Callable[[float], None] | None = None) -> xr.Dataset:
-    """Step a built model and assemble its Dataset."""
-    sink = MemorySink()
+def run_model(
+    model: Model,
+    progress: Callable[[float], None] | None = None,
+    output: str | Path | None = None,
+) -> xr.Dataset:
+    """Step a built model and return its Dataset.
+
+    With ``output``, frames stream to that NetCDF file as they are computed (memory does
+    not grow with the number of frames) and the file, renamed into place once complete, is
+    returned opened lazily; without, the Dataset is assembled in memory.
+    """
+    from .dataset import NetCDFSink, open_result
+
+    coords = _element_coords(model)
+    p = model.params
+    sink: MemorySink | NetCDFSink
+    if output is None:
+        sink = MemorySink()
+    else:
+        sink = NetCDFSink(output, coords, float32=p.output_float32, complevel=p.output_complevel)
+    record = ElementRecord(len(model.elements), p.glass_transition_temperature, REHEAT_TOLERANCE)
     start = _time.perf_counter()
-    energy, steps = run(
-        model.network,
-        model.deposition_time,
-        model.deposition_temperature,
-        model.schedule,
-        model.params,
-        model.time_step,
-        sink,
-        progress,
-        model.convection,
-    )
+    try:
+        energy, steps = run(
+            model.network,
+            model.deposition_time,
+            model.deposition_temperature,
+            model.schedule,
+            p,
+            model.time_step,
+            sink,
+            progress,
+            model.convection,
+            record,
+        )
+    except BaseException as exc:
+        if isinstance(sink, NetCDFSink):
+            sink.abort(exc)
+        raise
     wall = _time.perf_counter() - start
-    return _to_dataset(model, sink, energy, steps, wall)
+    attrs = _attrs(model, energy, steps, wall)
+    element_vars = _element_vars(record)
+    if isinstance(sink, NetCDFSink):
+        return open_result(sink.finish(element_vars, attrs))
+    return build_dataset(sink, coords, attrs, element_vars)
 
 
 def _feature_labels(model: Model) -> np.ndarray:
@@ -178,11 +218,9 @@ def _feature_labels(model: Model) -> np.ndarray:
     return names[model.elements.feature.astype(np.int64)]  # -1 -> ""
 
 
-def _to_dataset(
-    model: Model, sink: MemorySink, energy: EnergyBalance, steps: int, wall: float
-) -> xr.Dataset:
+def _element_coords(model: Model) -> Fields:
     el = model.elements
-    coords = {
+    return {
         "x": (el.position[:, 0], "m", "element centre x"),
         "y": (el.position[:, 1], "m", "element centre y"),
         "z": (el.position[:, 2], "m", "element centre z"),
@@ -196,6 +234,29 @@ def _to_dataset(
         "deposition_temperature": (model.deposition_temperature, "K", "temperature at deposition"),
         "feature": (_feature_labels(model), "1", "slicer feature tag (;TYPE:/;FEATURE:)"),
     }
+
+
+def _element_vars(record: ElementRecord) -> Fields:
+    return {
+        "time_above_tg": (
+            record.time_above_tg,
+            "s",
+            "time at or above the glass transition temperature (full step resolution)",
+        ),
+        "last_below_tg_time": (
+            record.last_below_tg,
+            "s",
+            "time of the last crossing below the glass transition (NaN: still above)",
+        ),
+        "reheat_peak_temperature": (
+            record.reheat_peak,
+            "K",
+            "peak temperature when reheated by later deposits (NaN: never reheated)",
+        ),
+    }
+
+
+def _attrs(model: Model, energy: EnergyBalance, steps: int, wall: float) -> dict:
     attrs = dict(model.params.as_attrs())
     attrs.update(
         {
@@ -226,4 +287,4 @@ def _to_dataset(
     )
     for key, value in model.toolpath.metadata.items():
         attrs[f"toolpath_{key}"] = value
-    return build_dataset(sink, coords, attrs)
+    return attrs

@@ -30,8 +30,10 @@ from .parameters import Parameters
 
 #: Times closer than this are one event, s.
 EVENT_RESOLUTION = 1e-9
-#: Bound on the (steps x elements) forcing block built per chunk of the cooldown.
-_FORCING_BLOCK = 4_000_000
+#: The default step is at most the stability limit over this.
+ACCURACY_FRACTION = 5.0
+#: A rise smaller than this above an element's running minimum is round-off, not reheating, K.
+REHEAT_TOLERANCE = 1e-6
 
 INSTANT_NAMES: tuple[str, ...] = (
     "print midpoint",
@@ -77,6 +79,72 @@ class EnergyBalance:
     def relative_error(self) -> float:
         residual = self.stored + self.lost_to_air - self.from_plate - self.deposited
         return abs(residual) / abs(self.deposited) if self.deposited else 0.0
+
+
+class ElementRecord:
+    """What every element goes through, kept at full step resolution (never from frames).
+
+    Attributes
+    ----------
+    time_above_tg : ndarray, shape (n,)
+        Time spent at or above the glass transition temperature, s (crossings
+        interpolated within their step).
+    last_below_tg : ndarray, shape (n,)
+        Time of the last crossing below it, s from the first deposition; NaN if still above
+        at the end.
+    reheat_peak : ndarray, shape (n,)
+        Highest temperature reached after having cooled, i.e. when later deposits reheat
+        the element, K; NaN if it never warmed up again. Followed while printing and for
+        as long as anything is above Tg (later rises cannot weld anything).
+    """
+
+    def __init__(self, n: int, tg: float, tolerance: float):
+        self.tg = tg
+        self.tolerance = tolerance
+        self.time_above_tg = np.zeros(n)
+        self.last_below_tg = np.full(n, np.nan)
+        self.reheat_peak = np.full(n, np.nan)
+        self._above = np.zeros(n, bool)
+        self._running_min = np.full(n, np.inf)
+        self.tracking_tg = True
+
+    def activate(self, new: slice, temperature: np.ndarray) -> None:
+        self._above[new] = temperature[new] >= self.tg
+        self._running_min[new] = temperature[new]
+
+    def step(
+        self, t0: float, dt: float, before: np.ndarray, after: np.ndarray, printing: bool
+    ) -> None:
+        """Account one step from ``before`` (at ``t0``) to ``after`` (at ``t0 + dt``)."""
+        if not (printing or self.tracking_tg):
+            return
+        np.minimum(self._running_min, after, out=self._running_min)
+        rising = after > self._running_min + self.tolerance
+        np.fmax(self.reheat_peak, after, out=self.reheat_peak, where=rising)
+        if not self.tracking_tg:
+            return
+        prev = self._above
+        np.add(self.time_above_tg, dt, out=self.time_above_tg, where=prev)
+        now = after >= self.tg
+        changed = np.flatnonzero(prev != now)
+        if len(changed):
+            b, a = before[changed], after[changed]
+            frac = np.clip((b - self.tg) / (b - a), 0.0, 1.0)  # when within the step
+            down = prev[changed]
+            self.time_above_tg[changed] += np.where(down, -(1 - frac), 1 - frac) * dt
+            fell = changed[down]
+            self.last_below_tg[fell] = t0 + frac[down] * dt
+            self.last_below_tg[changed[~down]] = np.nan
+        self._above = now
+
+    def maybe_stop(self, temperature: np.ndarray, plate: float, ambient: float) -> None:
+        """Stop following Tg once nothing is, or can again get, above it."""
+        if (
+            self.tracking_tg
+            and not self._above.any()
+            and max(float(temperature.max(initial=-np.inf)), plate, ambient) < self.tg
+        ):
+            self.tracking_tg = False
 
 
 def plate_temperature(t: np.ndarray | float, print_end: float, params: Parameters) -> np.ndarray:
@@ -141,7 +209,8 @@ def choose_time_step(
     """The largest step the stepper may take, s.
 
     ``params.time_step`` if set (refused above the stability limit), else the nominal
-    deposition interval capped at the stability limit.
+    deposition interval capped at a fifth of the stability limit: at the limit itself the
+    fastest mode would flip sign every step; at a fifth its Euler factor stays above 0.6.
     """
     limit = network.stability_limit(max_temperature)
     if params.time_step is not None:
@@ -152,7 +221,7 @@ def choose_time_step(
                 f"{limit:.4g} s of this part",
             )
         return float(params.time_step)
-    return float(min(nominal_interval, limit))
+    return float(min(nominal_interval, limit / ACCURACY_FRACTION))
 
 
 def run(
@@ -165,6 +234,7 @@ def run(
     sink: FrameSink,
     progress: Callable[[float], None] | None = None,
     convection: tuple[np.ndarray, np.ndarray] | None = None,
+    record: ElementRecord | None = None,
 ) -> tuple[EnergyBalance, int]:
     """Step the network from the first deposition to ``schedule.end``.
 
@@ -186,6 +256,8 @@ def run(
     convection : (times, coefficients), optional
         Piecewise-constant convection coefficient, W/(m^2 K), from each time (s from the
         first deposition) on, e.g. a part fan switching; default: the network's own.
+    record : ElementRecord, optional
+        Filled with each element's time above Tg, last crossing below it and reheat peak.
 
     Returns
     -------
@@ -263,6 +335,8 @@ def run(
             n_open[new] = network.n_faces - (gp[new] > 0)
             diag[new] = gp[new] + hA[new] * n_open[new]
             deposited += float(network.capacity[new] @ (T[new] - t_amb))
+            if record is not None:
+                record.activate(new, T)
             lo, hi = second_ptr[a], second_ptr[b]
             if hi > lo:
                 # each new contact turns one exposed face of both its elements to conduction
@@ -294,10 +368,19 @@ def run(
             tp0 = float(plate_temperature(t_k, schedule.print_end, params))
             y = np.concatenate([T, [0.0, 0.0, tp0, 1.0]])
             out = np.empty_like(y)
-            for _ in range(m):
-                out.fill(0.0)
-                step(y, out)
-                y, out = out, y
+            if record is not None:
+                record.maybe_stop(T, tp0, t_amb)
+            if record is not None and record.tracking_tg:
+                for s_ in range(m):
+                    out.fill(0.0)
+                    step(y, out)
+                    y, out = out, y
+                    record.step(t_k + s_ * dt, dt, out[:n], y[:n], printing=False)
+            else:
+                for _ in range(m):
+                    out.fill(0.0)
+                    step(y, out)
+                    y, out = out, y
             T = y[:n].copy()
             lost_air += float(y[n])
             from_plate += float(y[n + 1])
@@ -327,6 +410,8 @@ def run(
                     q += rad * (t_amb**4 - t4)
                 q *= dtw
                 T += q
+                if record is not None:
+                    record.step(t_k + s * dt, dt, T - q, T, printing=not cooling)
         steps += m
 
     stored = float(np.sum(network.capacity[active] * (T[active] - t_amb)))

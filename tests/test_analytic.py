@@ -151,3 +151,52 @@ def test_sphere_quantities_follow_equations_1_to_7():
     assert model.network.conductance[0] == pytest.approx(p.conductivity * ac / length)
     assert model.network.plate_conductance[0] == pytest.approx(p.plate_conductivity * ac / length)
     assert model.network.face_convection[0] == pytest.approx(p.convection_coefficient * ac)
+
+
+def test_time_above_tg_of_a_single_element():
+    model = single_element_model(dt=1e-5, cooldown=1.5)
+    ds = gd.run_model(model)
+    p = model.params
+    net = model.network
+    gp, ga = net.plate_conductance[0], 5 * net.face_convection[0]
+    t_inf = (gp * p.plate_temperature + ga * p.ambient_temperature) / (gp + ga)
+    tau = net.capacity[0] / (gp + ga)
+    assert t_inf < p.glass_transition_temperature
+    crossing = tau * np.log(
+        (p.deposition_temperature - t_inf) / (p.glass_transition_temperature - t_inf)
+    )
+    assert float(ds.time_above_tg[0]) == pytest.approx(crossing, rel=1e-3)
+    assert float(ds.last_below_tg_time[0]) == pytest.approx(crossing, rel=1e-3)
+    assert np.isnan(ds.reheat_peak_temperature[0])
+
+
+def test_reheating_by_a_later_neighbour():
+    # 80 ms per element, 1 ms steps; frames every millisecond to see the peak
+    params = gd.Parameters(
+        cooldown=2.0,
+        extruder_speed=0.005,
+        time_step=1e-3,
+        output_interval_printing=1e-3,
+        output_interval_cooling=1e-3,
+    )
+    ds = gd.simulate(gd.rectangle(2, 1, 1, params), params)  # the second lands on the first
+    first = ds.temperature.values[:, 0]
+    t_second = float(ds.deposition_time[1])
+    before = first[ds.time.values < t_second][-1]
+    peak = float(ds.reheat_peak_temperature[0])
+    assert before < peak < 493.0
+    assert peak == pytest.approx(np.nanmax(first[ds.time.values >= t_second]), abs=0.05)
+    sparse_frames = dataclasses.replace(
+        params, output_interval_printing=0.1, output_interval_cooling=1.0
+    )
+    coarse = gd.simulate(gd.rectangle(2, 1, 1, sparse_frames), sparse_frames)
+    # the same peak with frames 100x sparser: it is not taken from the frames
+    assert float(coarse.reheat_peak_temperature[0]) == pytest.approx(peak, abs=1e-3)
+    assert np.isnan(ds.reheat_peak_temperature[1])  # the top one only cools
+    # both were above Tg until they fell below it for good, within the 20 s run
+    longer = dataclasses.replace(sparse_frames, cooldown=20.0)
+    end = gd.simulate(gd.rectangle(2, 1, 1, longer), longer)
+    assert np.all(np.isfinite(end.last_below_tg_time.values))
+    assert np.allclose(
+        end.time_above_tg.values, end.last_below_tg_time.values - end.deposition_time.values
+    )

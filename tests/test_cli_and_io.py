@@ -188,3 +188,44 @@ def test_numerics_do_not_import_xarray_or_cli():
     )
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
+
+
+def test_streamed_file_equals_in_memory_result(tmp_path):
+    tp = gd.rectangle(3, 4, 5)
+    p = gd.Parameters(cooldown=30.0)
+    mem = gd.simulate(tp, p)
+    streamed = gd.simulate(tp, p, output=tmp_path / "s.nc").load()
+    skip = {"stepping_wall_time"}
+    assert {k: v for k, v in mem.attrs.items() if k not in skip}.keys() == {
+        k for k in streamed.attrs if k not in skip
+    }
+    xr.testing.assert_equal(mem, streamed)
+    for name in mem.variables:
+        assert mem[name].attrs == streamed[name].attrs, name
+    assert list(tmp_path.iterdir()) == [tmp_path / "s.nc"]
+
+
+def test_float32_output_and_chunking(tmp_path):
+    import netCDF4
+
+    p = gd.Parameters(cooldown=30.0, output_float32=True, output_complevel=6)
+    ds = gd.simulate(gd.rectangle(2, 3, 3), p, output=tmp_path / "f.nc")
+    assert ds.temperature.dtype == np.float32
+    with netCDF4.Dataset(tmp_path / "f.nc") as nc:
+        var = nc.variables["temperature"]
+        assert var.filters()["zlib"] and var.filters()["complevel"] == 6
+        assert nc.dimensions["time"].isunlimited()
+        assert var.chunking()[1] == 18
+    exact = gd.simulate(gd.rectangle(2, 3, 3), p.with_overrides({"output_float32": False}))
+    assert np.allclose(ds.temperature.values, exact.temperature.values, atol=1e-4, equal_nan=True)
+
+
+def test_interrupted_stream_leaves_no_file(tmp_path):
+    def stop(t):
+        if t > 1.0:
+            raise KeyboardInterrupt
+
+    model = gd.build_model(gd.rectangle(2, 3, 3))
+    with pytest.raises(KeyboardInterrupt):
+        gd.run_model(model, progress=stop, output=tmp_path / "x.nc")
+    assert list(tmp_path.iterdir()) == []

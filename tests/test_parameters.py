@@ -105,4 +105,4 @@ def test_default_step_is_the_deposition_interval():
     assert model.time_step == pytest.approx(0.0004 / 0.05)
     slow = gd.Parameters(extruder_speed=0.001)  # 0.4 s per element: capped for stability
     model = gd.build_model(gd.rectangle(2, 3, 3, slow), slow)
-    assert model.time_step == pytest.approx(model.network.stability_limit(493.0))
+    assert model.time_step == pytest.approx(model.network.stability_limit(493.0) / 5)
