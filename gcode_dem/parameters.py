@@ -49,6 +49,7 @@ UNITS: dict[str, str] = {
     "acceleration": "m s-2",
     "junction_speed": "m s-1",
     "time_step": "s",
+    "method": "1",
     "output_interval_printing": "s",
     "output_interval_cooling": "s",
     "cooldown": "s",
@@ -137,6 +138,10 @@ class Parameters:
     Adv. Drug Deliv. Rev. 107, 2016). Elements above it can still weld."""
 
     # --- numerics and output ---
+    method: str = "euler+cn"
+    """Time integration: ``"euler"``, forward Euler throughout (the paper's; the reference),
+    or ``"euler+cn"``, forward Euler at a finer step while printing and Crank-Nicolson with
+    growing steps once the last element is down (docs/performance.md)."""
     time_step: float | None = None
     """Largest forward-Euler step, s. ``None``: the deposition interval (spacing / speed),
     capped at the stability limit."""
@@ -310,6 +315,7 @@ _BOOLEANS = (
 )
 _CHOICES: dict[str, tuple[str, ...]] = {
     "element_capacity": ("extruded", "sphere"),
+    "method": ("euler", "euler+cn"),
     "timing": ("feedrate", "acceleration"),
 }
 

@@ -200,6 +200,7 @@ def run_model(
             progress,
             model.convection,
             record,
+            p.method,
         )
     except BaseException as exc:
         if isinstance(sink, NetCDFSink):

@@ -32,6 +32,26 @@ from .parameters import Parameters
 EVENT_RESOLUTION = 1e-9
 #: The default step is at most the stability limit over this.
 ACCURACY_FRACTION = 5.0
+#: With method "euler+cn" the explicit step is at most the stability limit over this (1 ms
+#: on the paper's parts): explicit Euler then stays within 0.25 K of a 0.5 ms run there.
+ACCURATE_FRACTION = 40.0
+#: Crank-Nicolson systems up to this many elements are solved by sparse LU, larger by CG.
+DIRECT_SOLVE_LIMIT = 60_000
+#: With method "euler+cn": explicit steps go on this long after the last deposition, until
+#: the freshest elements' fast cooling is over (s); then implicit steps start at
+#: CN_FIRST_STEP (s) and grow by CN_GROWTH up to the spacing of saved frames.
+EXPLICIT_COOLDOWN = 3.0
+CN_FIRST_STEP = 0.25
+CN_GROWTH = 2.0
+#: TR-BDF2 (Bank et al. 1985; Hosea & Shampine 1996): trapezoidal rule to t + gamma h,
+#: then BDF2 to t + h; second order and L-stable, so stiff transients are damped where
+#: Crank-Nicolson would let them ring at large steps.
+TRBDF2_GAMMA = 2.0 - math.sqrt(2.0)
+TRBDF2_W = (1.0 - TRBDF2_GAMMA) / (2.0 - TRBDF2_GAMMA)
+TRBDF2_A = 1.0 / (TRBDF2_GAMMA * (2.0 - TRBDF2_GAMMA))
+TRBDF2_B = (1.0 - TRBDF2_GAMMA) ** 2 / (TRBDF2_GAMMA * (2.0 - TRBDF2_GAMMA))
+#: Relative residual of the conjugate-gradient solves.
+CG_TOLERANCE = 1e-11
 #: A rise smaller than this above an element's running minimum is round-off, not reheating, K.
 REHEAT_TOLERANCE = 1e-6
 
@@ -115,16 +135,22 @@ class ElementRecord:
     def step(
         self, t0: float, dt: float, before: np.ndarray, after: np.ndarray, printing: bool
     ) -> None:
-        """Account one step from ``before`` (at ``t0``) to ``after`` (at ``t0 + dt``)."""
+        """Account one step from ``before`` (at ``t0``) to ``after`` (at ``t0 + dt``).
+
+        ``before`` and ``after`` may cover only the first elements (those deposited).
+        """
         if not (printing or self.tracking_tg):
             return
-        np.minimum(self._running_min, after, out=self._running_min)
-        rising = after > self._running_min + self.tolerance
-        np.fmax(self.reheat_peak, after, out=self.reheat_peak, where=rising)
+        na = len(after)
+        low = self._running_min[:na]
+        np.minimum(low, after, out=low)
+        rising = after > low + self.tolerance
+        np.fmax(self.reheat_peak[:na], after, out=self.reheat_peak[:na], where=rising)
         if not self.tracking_tg:
             return
-        prev = self._above
-        np.add(self.time_above_tg, dt, out=self.time_above_tg, where=prev)
+        prev = self._above[:na]
+        above_time = self.time_above_tg[:na]
+        np.add(above_time, dt, out=above_time, where=prev)
         now = after >= self.tg
         changed = np.flatnonzero(prev != now)
         if len(changed):
@@ -135,7 +161,7 @@ class ElementRecord:
             fell = changed[down]
             self.last_below_tg[fell] = t0 + frac[down] * dt
             self.last_below_tg[changed[~down]] = np.nan
-        self._above = now
+        prev[:] = now
 
     def maybe_stop(self, temperature: np.ndarray, plate: float, ambient: float) -> None:
         """Stop following Tg once nothing is, or can again get, above it."""
@@ -205,7 +231,7 @@ def choose_time_step(
     nominal_interval: float,
     max_temperature: float,
     params: Parameters,
-) -> float:
+) -> float:  # noqa: D417
     """The largest step the stepper may take, s.
 
     ``params.time_step`` if set (refused above the stability limit), else the nominal
@@ -221,7 +247,8 @@ def choose_time_step(
                 f"{limit:.4g} s of this part",
             )
         return float(params.time_step)
-    return float(min(nominal_interval, limit / ACCURACY_FRACTION))
+    fraction = ACCURATE_FRACTION if params.method == "euler+cn" else ACCURACY_FRACTION
+    return float(min(nominal_interval, limit / fraction))
 
 
 def run(
@@ -235,6 +262,7 @@ def run(
     progress: Callable[[float], None] | None = None,
     convection: tuple[np.ndarray, np.ndarray] | None = None,
     record: ElementRecord | None = None,
+    method: str = "euler",
 ) -> tuple[EnergyBalance, int]:
     """Step the network from the first deposition to ``schedule.end``.
 
@@ -258,6 +286,11 @@ def run(
         first deposition) on, e.g. a part fan switching; default: the network's own.
     record : ElementRecord, optional
         Filled with each element's time above Tg, last crossing below it and reheat peak.
+    method : {"euler", "euler+cn"}
+        ``"euler"``: forward Euler throughout (the paper's method, the reference).
+        ``"euler+cn"``: forward Euler while printing, then Crank-Nicolson with steps that
+        double from ``dt_max`` up to the spacing of saved frames (the network is fixed and
+        the plate cools slowly, so large implicit steps are accurate there).
 
     Returns
     -------
@@ -299,6 +332,10 @@ def run(
 
     K = network.conductance_matrix()
     add_k = _product_adder(K)
+    crank_nicolson = method == "euler+cn"
+    cn_solvers: dict[float, Callable[[np.ndarray], np.ndarray]] = {}
+    lap_half: sp.csr_array | None = None
+    h_target = max(dt_max, CN_FIRST_STEP)  # first implicit step
     hA = network.face_convection
     rad_face = network.face_radiation
     use_radiation = bool(np.any(rad_face > 0))
@@ -325,6 +362,8 @@ def run(
             diag += (new_ha - hA) * n_open
             hA = new_ha
             cached = None
+            cn_solvers.clear()
+            lap_half = None
         a, b = group[k], group[k + 1]
         if b > a:
             new = slice(a, b)
@@ -352,11 +391,59 @@ def run(
             break
 
         interval = times[k + 1] - t_k
+        cooling = t_k >= schedule.print_end
+        c_air = hA * n_open
+        implicit = t_k >= schedule.print_end + EXPLICIT_COOLDOWN - eps
+        if cooling and crank_nicolson and implicit and not use_radiation:
+            if lap_half is None:
+                lap_half = (0.5 * (sp.diags_array(diag) - K)).tocsr()  # L/2, L T = D T - K T
+            air_sum, gp_sum = float(c_air.sum()), float(gp.sum())
+            if record is not None:
+                tp_k = float(plate_temperature(t_k, schedule.print_end, params))
+                record.maybe_stop(T, tp_k, t_amb)
+            t0, remaining, m = float(t_k), float(interval), 0
+            capacity = network.capacity
+            while remaining > eps:
+                # steps grow geometrically; an interval's remainder is taken in one step
+                h = remaining if remaining <= 1.5 * h_target else h_target
+                ladder = h == h_target or h == params.output_interval_cooling
+                stage1, stage2 = (
+                    _cached_solver(cn_solvers, K, diag, capacity, step, reuse=ladder)
+                    for step in (TRBDF2_GAMMA * h, 2 * TRBDF2_W * h)
+                )
+                t_mid, t1 = t0 + TRBDF2_GAMMA * h, t0 + h
+                tp0, tp_mid, tp1 = (
+                    float(plate_temperature(t, schedule.print_end, params)) for t in (t0, t_mid, t1)
+                )
+                # stage 1: trapezoidal rule to t0 + gamma h
+                g = TRBDF2_GAMMA * h
+                rhs = capacity / g * T - lap_half @ T + gp * (0.5 * (tp0 + tp_mid)) + c_air * t_amb
+                t_g = stage1(rhs)
+                # stage 2: BDF2 from (t0, t0 + gamma h) to t0 + h
+                wh = TRBDF2_W * h
+                base = TRBDF2_A * t_g - TRBDF2_B * T
+                new_t = stage2(0.5 * (capacity / wh * base + gp * tp1 + c_air * t_amb))
+
+                # energy: U2 - U0 = a (U_g - U0) + w h F(T2), F = plate gain - air loss
+                air0, air_g, air2 = (float(c_air @ x) - t_amb * air_sum for x in (T, t_g, new_t))
+                plate0, plate_g, plate2 = (
+                    gp_sum * tp - float(gp @ x) for x, tp in ((T, tp0), (t_g, tp_mid), (new_t, tp1))
+                )
+                lost_air += TRBDF2_A * 0.5 * g * (air0 + air_g) + wh * air2
+                from_plate += TRBDF2_A * 0.5 * g * (plate0 + plate_g) + wh * plate2
+                if record is not None:
+                    record.step(t0, h, T, new_t, printing=False)
+                T = new_t
+                t0 = t1
+                remaining = float(times[k + 1] - t0)
+                m += 1
+                if ladder:
+                    h_target = min(CN_GROWTH * h_target, params.output_interval_cooling)
+            steps += m
+            continue
         m = max(1, math.ceil(interval / dt_max * (1 - 1e-12)))
         dt = interval / m
-        c_air = hA * n_open
         dtw = dt * w
-        cooling = t_k >= schedule.print_end
         if cooling and not use_radiation:
             # the network is fixed and linear: one sparse product per step on the
             # augmented state [T, E_air, E_plate, T_plate, 1]
@@ -390,28 +477,32 @@ def run(
                 if cooling
                 else np.full(m, t_plate_print)
             )
-            forcing_air = c_air * t_amb
-            rad = rad_face * n_open
-            air_sum = float(c_air.sum())
-            gp_sum = float(gp.sum())
+            # only the deposited elements (a prefix, in deposition order) change
+            na = int(group[k + 1])
+            Tv, qv, tv = T[:na], q[:na], tmp[:na]
+            diag_v, gp_v, air_v, dtw_v = diag[:na], gp[:na], c_air[:na], dtw[:na]
+            forcing_air = air_v * t_amb
+            rad = rad_face[:na] * n_open[:na]
+            air_sum = float(air_v.sum())
+            gp_sum = float(gp_v.sum())
             for s in range(m):
-                lost_air += dt * (float(c_air @ T) - t_amb * air_sum)
-                from_plate += dt * (gp_sum * tp[s] - float(gp @ T))
-                q.fill(0.0)
-                add_k(T, q)
-                np.multiply(diag, T, out=tmp)
-                q -= tmp
-                q += forcing_air
-                np.multiply(gp, tp[s], out=tmp)
-                q += tmp
+                lost_air += dt * (float(air_v @ Tv) - t_amb * air_sum)
+                from_plate += dt * (gp_sum * tp[s] - float(gp_v @ Tv))
+                qv.fill(0.0)
+                add_k(T, qv)
+                np.multiply(diag_v, Tv, out=tv)
+                qv -= tv
+                qv += forcing_air
+                np.multiply(gp_v, tp[s], out=tv)
+                qv += tv
                 if use_radiation:
-                    t4 = T**4
+                    t4 = Tv**4
                     lost_air += dt * float(rad @ (t4 - t_amb**4))
-                    q += rad * (t_amb**4 - t4)
-                q *= dtw
-                T += q
+                    qv += rad * (t_amb**4 - t4)
+                qv *= dtw_v
+                Tv += qv
                 if record is not None:
-                    record.step(t_k + s * dt, dt, T - q, T, printing=not cooling)
+                    record.step(t_k + s * dt, dt, Tv - qv, Tv, printing=not cooling)
         steps += m
 
     stored = float(np.sum(network.capacity[active] * (T[active] - t_amb)))
@@ -419,7 +510,7 @@ def run(
 
 
 def _product_adder(A: sp.csr_array) -> Callable[[np.ndarray, np.ndarray], None]:
-    """``f(x, out)`` doing ``out += A @ x`` without allocating.
+    """``f(x, out)`` doing ``out += (A @ x)[:len(out)]`` without allocating.
 
     Uses scipy's own CSR kernel directly when it is there: the public ``A @ x`` spends
     more time in dispatch than in arithmetic at the paper's sizes (measured: 9 us of
@@ -434,7 +525,7 @@ def _product_adder(A: sp.csr_array) -> Callable[[np.ndarray, np.ndarray], None]:
     if kernel is None:  # pragma: no cover
 
         def add(x: np.ndarray, out: np.ndarray) -> None:
-            out += A @ x
+            out += (A @ x)[: len(out)]
 
         return add
     n_row, n_col = A.shape
@@ -442,9 +533,66 @@ def _product_adder(A: sp.csr_array) -> Callable[[np.ndarray, np.ndarray], None]:
     indptr, indices, data = A.indptr.astype(index), A.indices.astype(index), A.data
 
     def add(x: np.ndarray, out: np.ndarray) -> None:
-        kernel(n_row, n_col, indptr, indices, data, x, out)
+        # out may be shorter than A: then only its leading rows are computed
+        rows = len(out)
+        kernel(rows, n_col, indptr[: rows + 1] if rows < n_row else indptr, indices, data, x, out)
 
     return add
+
+
+def _cached_solver(
+    cache: dict[float, Callable[[np.ndarray], np.ndarray]],
+    K: sp.csr_array,
+    diag: np.ndarray,
+    capacity: np.ndarray,
+    h: float,
+    reuse: bool,
+) -> Callable[[np.ndarray], np.ndarray]:
+    """The solver of ``(C/h + L/2) x = b``, factorised once for steps that recur."""
+    key = float(f"{h:.12g}")
+    if key in cache:
+        return cache[key]
+    solver = _crank_nicolson_solver(K, diag, capacity, h, direct=reuse)
+    if reuse:
+        cache[key] = solver
+    return solver
+
+
+def _crank_nicolson_solver(
+    K: sp.csr_array, diag: np.ndarray, capacity: np.ndarray, h: float, direct: bool = True
+) -> Callable[[np.ndarray], np.ndarray]:
+    """Solver of ``(C/h + L/2) x = b`` for the fixed network, ``L = diag - K``.
+
+    A sparse LU factorisation (SuperLU) for steps used again and again, up to
+    :data:`DIRECT_SOLVE_LIMIT` elements; otherwise conjugate gradients with a Jacobi
+    preconditioner, warm-started from the last solution.
+    """
+    import scipy.sparse.linalg as spla
+
+    matrix = (sp.diags_array(capacity / h + 0.5 * diag) - 0.5 * K).tocsc()
+    if direct and matrix.shape[0] <= DIRECT_SOLVE_LIMIT:
+        # symmetric positive definite: a symmetric ordering, no pivoting (half the fill)
+        lu = spla.splu(
+            matrix,
+            permc_spec="MMD_AT_PLUS_A",
+            diag_pivot_thresh=0.0,
+            options={"SymmetricMode": True},
+        )
+        return lu.solve
+    matrix = matrix.tocsr()
+    inv_diag = 1.0 / matrix.diagonal()
+    precond = spla.LinearOperator(matrix.shape, matvec=lambda v: inv_diag * v, dtype=float)
+    last: list[np.ndarray] = []
+
+    def solve(b: np.ndarray) -> np.ndarray:
+        x0 = last[0] if last else inv_diag * b
+        x, info = spla.cg(matrix, b, x0=x0, rtol=CG_TOLERANCE, atol=0.0, M=precond, maxiter=1000)
+        if info != 0:  # pragma: no cover - the matrix is SPD and diagonally dominant
+            raise RuntimeError(f"conjugate gradients did not converge (info={info})")
+        last[:] = [x]
+        return x
+
+    return solve
 
 
 def _augmented_step_matrix(

@@ -15,7 +15,11 @@ from gcode_dem.stepper import Schedule, run
 
 
 def single_element_model(dt: float | None, cooldown: float = 0.3, **changes):
-    """One sphere on a plate held at 333 K (no plate cooling), five faces convecting."""
+    """One sphere on a plate held at 333 K (no plate cooling), five faces convecting.
+
+    Forward Euler throughout (the paper's method) unless ``method`` says otherwise.
+    """
+    changes.setdefault("method", "euler")
     params = gd.Parameters(plate_cooling_rate=0.0, cooldown=cooldown, time_step=dt, **changes)
     return gd.build_model(gd.rectangle(1, 1, 1, params), params)
 
@@ -54,6 +58,29 @@ def test_single_element_first_order_convergence():
         )
     order = np.polyfit(np.log(steps), np.log(errors), 1)[0]
     assert order == pytest.approx(1.0, abs=0.1), (steps, errors)
+
+
+def test_implicit_cooldown_is_second_order_and_conservative():
+    # after the single deposition the run is all cooldown: explicit for 3 s, then TR-BDF2
+    # steps. A nearly insulating plate makes the element cool slowly (tau about 4 s) so
+    # that the implicit steps carry the error.
+    errors, spacing = [], np.array([1.0, 0.5, 0.25])
+    for h in spacing:  # frames every h cap the implicit step at h
+        model = single_element_model(
+            dt=1e-4,  # the explicit first 3 s stay far below the implicit steps' error
+            cooldown=30.0,
+            method="euler+cn",
+            output_interval_cooling=float(h),
+            plate_conductivity=0.01,
+        )
+        ds = gd.run_model(model)
+        late = ds.time.values > 3.5
+        exact = exact_single(model, ds.time.values[late])
+        errors.append(np.max(np.abs(ds.temperature.values[late, 0] - exact)))
+        assert ds.attrs["energy_balance_relative_error"] < 1e-10
+    order = np.polyfit(np.log(spacing), np.log(errors), 1)[0]
+    assert order == pytest.approx(2.0, abs=0.35), errors  # second order, unlike Euler
+    assert errors[0] < 0.05  # K, at 1 s steps on a 4 s time constant
 
 
 def test_radiation_cools_faster_and_balances_energy():
@@ -102,7 +129,7 @@ def test_column_reaches_series_resistance_steady_state():
     layers = 5
     params = gd.Parameters(
         plate_cooling_rate=0.0,
-        cooldown=60.0,
+        cooldown=150.0,
         convection_coefficient=2000.0,
         output_interval_cooling=10.0,
     )
@@ -178,6 +205,7 @@ def test_reheating_by_a_later_neighbour():
         time_step=1e-3,
         output_interval_printing=1e-3,
         output_interval_cooling=1e-3,
+        method="euler",
     )
     ds = gd.simulate(gd.rectangle(2, 1, 1, params), params)  # the second lands on the first
     first = ds.temperature.values[:, 0]

@@ -100,9 +100,16 @@ def test_unstable_step_is_refused():
     assert info.value.name == "time_step"
 
 
-def test_default_step_is_the_deposition_interval():
-    model = gd.build_model(gd.paper_dataset(1))
+def test_default_steps():
+    # the paper's method: the deposition interval, at most a fifth of the stability limit
+    euler = gd.Parameters(method="euler")
+    model = gd.build_model(gd.paper_dataset(1, euler), euler)
     assert model.time_step == pytest.approx(0.0004 / 0.05)
-    slow = gd.Parameters(extruder_speed=0.001)  # 0.4 s per element: capped for stability
+    slow = gd.Parameters(extruder_speed=0.001, method="euler")  # 0.4 s per element
     model = gd.build_model(gd.rectangle(2, 3, 3, slow), slow)
     assert model.time_step == pytest.approx(model.network.stability_limit(493.0) / 5)
+    # the default method steps at a fortieth of the limit while printing (about 1 ms)
+    model = gd.build_model(gd.paper_dataset(1))
+    assert model.params.method == "euler+cn"
+    assert model.time_step == pytest.approx(model.network.stability_limit(493.0) / 40)
+    assert 0.9e-3 < model.time_step < 1.1e-3

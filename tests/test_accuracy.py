@@ -1,0 +1,60 @@
+"""The default method against the paper's explicit stepper at a fine step.
+
+Issue "fast at real scale": any faster method must stay within 0.5 K of the reference run
+at a fine step, at every saved frame, and still close the energy balance.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import gcode_dem as gd
+
+SAMPLES = Path(__file__).resolve().parents[1] / "samples"
+REFERENCE = gd.Parameters(method="euler", time_step=5e-4)
+BOUND_K = 0.5
+
+
+def compare(toolpath):
+    ref = gd.simulate(toolpath, REFERENCE)
+    fast = gd.simulate(toolpath)
+    assert fast.attrs["method"] == "euler+cn"
+    assert np.array_equal(ref.time.values, fast.time.values)
+    diff = np.abs(fast.temperature.values - ref.temperature.values)
+    assert np.array_equal(np.isnan(fast.temperature.values), np.isnan(ref.temperature.values))
+    return np.nanmax(diff), fast, ref
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "source",
+    [
+        pytest.param(lambda: gd.paper_dataset(1), id="dataset1"),
+        pytest.param(
+            lambda: gd.read_gcode(SAMPLES / "prusa_box4x10x2.4_lh0.4_abs_rect100.gcode"),
+            id="prusa_box",
+        ),
+    ],
+)
+def test_default_method_within_half_a_kelvin_of_the_reference(source):
+    worst, fast, ref = compare(source())
+    assert worst < BOUND_K
+    assert fast.attrs["energy_balance_relative_error"] < 1e-9
+    assert fast.attrs["n_steps"] < ref.attrs["n_steps"] / 10
+    # the records kept at full step resolution agree too
+    assert np.allclose(fast.time_above_tg, ref.time_above_tg, atol=0.05)
+
+
+def test_the_papers_step_is_not_within_the_bound():
+    """Why the default is not the paper's 8 ms Euler: it misses the fine run by ~3.6 K
+    while printing (elements on the plate relax with a 41 ms time constant)."""
+    tp = gd.rectangle(2, 5, 5)
+    fine = gd.simulate(tp, REFERENCE)
+    paper = gd.simulate(tp, gd.Parameters(method="euler"))
+    fast = gd.simulate(tp)
+    err_paper = np.nanmax(np.abs(paper.temperature.values - fine.temperature.values))
+    err_fast = np.nanmax(np.abs(fast.temperature.values - fine.temperature.values))
+    assert err_paper > 1.0 > BOUND_K > err_fast
