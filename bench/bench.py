@@ -14,6 +14,7 @@ import resource
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -44,8 +45,6 @@ def one(dataset: int, repeats: int) -> dict:
 
 
 def reader(n_lines: int, repeats: int) -> dict:
-    import tempfile
-
     from prusa_like import write
 
     from gcode_dem import read_gcode
@@ -69,13 +68,75 @@ def reader(n_lines: int, repeats: int) -> dict:
     }
 
 
+def accuracy(source: str) -> dict:
+    """Wall time and worst error at saved frames against the paper's Euler at 0.5 ms."""
+    import numpy as np
+
+    import gcode_dem as gd
+
+    tp = gd.paper_dataset(int(source)) if source.isdigit() else gd.read_gcode(source)
+    runs = {
+        "reference: euler 0.5 ms": gd.Parameters(method="euler", time_step=5e-4),
+        "euler (paper step)": gd.Parameters(method="euler"),
+        "euler+cn (default)": gd.Parameters(),
+    }
+    out = {}
+    ref = None
+    for name, params in runs.items():
+        ds = gd.simulate(tp, params)
+        temp = ds.temperature.values
+        if ref is None:
+            ref = temp
+        out[name] = {
+            "elements": ds.sizes["element"],
+            "steps": int(ds.attrs["n_steps"]),
+            "stepping_s": float(ds.attrs["stepping_wall_time"]),
+            "max_error_K": float(np.nanmax(np.abs(temp - ref))),
+            "energy_error": float(ds.attrs["energy_balance_relative_error"]),
+        }
+    return out
+
+
+def scaling(layers: int, rows: int, columns: int) -> dict:
+    import gcode_dem as gd
+
+    tp = gd.rectangle(layers, rows, columns)
+    start = time.perf_counter()
+    model = gd.build_model(tp)
+    with tempfile.TemporaryDirectory() as tmp:
+        ds = gd.run_model(model, output=f"{tmp}/r.nc")
+        simulated = float(ds.attrs["end_time"])
+        stepping = float(ds.attrs["stepping_wall_time"])
+        ds.close()
+    wall = time.perf_counter() - start
+    n = layers * rows * columns
+    return {
+        "elements": n,
+        "print_s": float(model.schedule.print_end),
+        "simulated_s": simulated,
+        "stepping_s": stepping,
+        "wall_s": wall,
+        "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "us_per_element_per_sim_s": stepping / n / simulated * 1e6,
+    }
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--one", type=int, help=argparse.SUPPRESS)
     ap.add_argument("--reader", type=int, help=argparse.SUPPRESS)
     ap.add_argument("--reader-lines", type=int, default=1_000_000)
+    ap.add_argument("--accuracy", help=argparse.SUPPRESS)
+    ap.add_argument("--scaling", help=argparse.SUPPRESS)
+    ap.add_argument("--quick", action="store_true", help="skip the accuracy and scaling tables")
     args = ap.parse_args()
+    if args.accuracy:
+        print(json.dumps(accuracy(args.accuracy)))
+        return 0
+    if args.scaling:
+        print(json.dumps(scaling(*map(int, args.scaling.split("x")))))
+        return 0
     if args.one:
         print(json.dumps(one(args.one, args.repeats)))
         return 0
@@ -125,6 +186,52 @@ def main() -> int:
     )
     floor = 500_000
     print(f"target: at least {floor:,} lines/s -> {'met' if rate >= floor else 'NOT met'}")
+    if args.quick:
+        return 0
+
+    print("\naccuracy: worst |T - T_ref| over every saved frame and element, against the")
+    print("paper's explicit Euler at 0.5 ms (bound 0.5 K); stepping wall time")
+    root = Path(__file__).resolve().parents[1]
+    cases = ["1", "2", "3"] + [
+        str(root / "samples" / f)
+        for f in (
+            "prusa_box4x10x2.4_lh0.4_abs_rect100.gcode",
+            "cura_box4x10x2.4_lh0.4_rel_lines100.gcode",
+        )
+    ]
+    print(f"{'case':<34} {'method':<24} {'steps':>7} {'stepping':>9} {'max err':>8} {'energy':>8}")
+    for case in cases:
+        out = subprocess.run(
+            [sys.executable, __file__, "--accuracy", case],
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        label = f"dataset {case}" if case.isdigit() else Path(case).name[:34]
+        for method, r in json.loads(out.stdout).items():
+            print(
+                f"{label:<34} {method:<24} {r['steps']:>7} {r['stepping_s']:>8.2f}s "
+                f"{r['max_error_K']:>7.3f}K {r['energy_error']:>8.1e}"
+            )
+
+    print("\nscaling: solid rectangles, print + cooldown, default method, streamed to NetCDF")
+    print(
+        f"{'elements':>9} {'print':>8} {'simulated':>10} {'stepping':>9} {'wall':>8} "
+        f"{'peak RSS':>9} {'us/elem/sim-s':>14}"
+    )
+    for size in ("10x10x10", "10x15x20", "20x20x25"):
+        out = subprocess.run(
+            [sys.executable, __file__, "--scaling", size],
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        r = json.loads(out.stdout)
+        print(
+            f"{r['elements']:>9,} {r['print_s']:>7.1f}s {r['simulated_s']:>9.1f}s "
+            f"{r['stepping_s']:>8.2f}s {r['wall_s']:>7.2f}s {r['peak_rss_mib']:>6.0f} MiB "
+            f"{r['us_per_element_per_sim_s']:>14.3f}"
+        )
     return 0
 
 
