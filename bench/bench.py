@@ -78,7 +78,7 @@ def accuracy(source: str) -> dict:
     runs = {
         "reference: euler 0.5 ms": gd.Parameters(method="euler", time_step=5e-4),
         "euler (paper step)": gd.Parameters(method="euler"),
-        "euler+cn (default)": gd.Parameters(),
+        "euler+trbdf2 (default)": gd.Parameters(),
     }
     out = {}
     ref = None

@@ -138,13 +138,13 @@ class Parameters:
     Adv. Drug Deliv. Rev. 107, 2016). Elements above it can still weld."""
 
     # --- numerics and output ---
-    method: str = "euler+cn"
+    method: str = "euler+trbdf2"
     """Time integration: ``"euler"``, forward Euler throughout (the paper's; the reference),
-    or ``"euler+cn"``, forward Euler at a finer step while printing and Crank-Nicolson with
-    growing steps once the last element is down (docs/performance.md)."""
+    or ``"euler+trbdf2"``, forward Euler at a finer step while printing, then TR-BDF2 with
+    growing steps once the last element has cooled 3 s (docs/performance.md)."""
     time_step: float | None = None
-    """Largest forward-Euler step, s. ``None``: the deposition interval (spacing / speed),
-    capped at the stability limit."""
+    """Largest explicit step, s. ``None``: the deposition interval (spacing / speed), at
+    most a fifth (``euler``) or a fortieth (``euler+trbdf2``) of the stability limit."""
     output_interval_printing: float = 0.1
     """Spacing of saved frames while printing, s."""
     output_interval_cooling: float = 1.0
@@ -315,7 +315,7 @@ _BOOLEANS = (
 )
 _CHOICES: dict[str, tuple[str, ...]] = {
     "element_capacity": ("extruded", "sphere"),
-    "method": ("euler", "euler+cn"),
+    "method": ("euler", "euler+trbdf2"),
     "timing": ("feedrate", "acceleration"),
 }
 

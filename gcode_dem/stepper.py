@@ -32,17 +32,17 @@ from .parameters import Parameters
 EVENT_RESOLUTION = 1e-9
 #: The default step is at most the stability limit over this.
 ACCURACY_FRACTION = 5.0
-#: With method "euler+cn" the explicit step is at most the stability limit over this (1 ms
+#: With method "euler+trbdf2" the explicit step is at most the stability limit over this (1 ms
 #: on the paper's parts): explicit Euler then stays within 0.25 K of a 0.5 ms run there.
 ACCURATE_FRACTION = 40.0
-#: Crank-Nicolson systems up to this many elements are solved by sparse LU, larger by CG.
+#: Implicit systems up to this many elements are solved by sparse LU, larger ones by CG.
 DIRECT_SOLVE_LIMIT = 60_000
-#: With method "euler+cn": explicit steps go on this long after the last deposition, until
+#: With method "euler+trbdf2": explicit steps go on this long after the last deposition, until
 #: the freshest elements' fast cooling is over (s); then implicit steps start at
-#: CN_FIRST_STEP (s) and grow by CN_GROWTH up to the spacing of saved frames.
+#: IMPLICIT_FIRST_STEP (s) and grow by IMPLICIT_GROWTH up to the spacing of saved frames.
 EXPLICIT_COOLDOWN = 3.0
-CN_FIRST_STEP = 0.25
-CN_GROWTH = 2.0
+IMPLICIT_FIRST_STEP = 0.25
+IMPLICIT_GROWTH = 2.0
 #: TR-BDF2 (Bank et al. 1985; Hosea & Shampine 1996): trapezoidal rule to t + gamma h,
 #: then BDF2 to t + h; second order and L-stable, so stiff transients are damped where
 #: Crank-Nicolson would let them ring at large steps.
@@ -247,7 +247,7 @@ def choose_time_step(
                 f"{limit:.4g} s of this part",
             )
         return float(params.time_step)
-    fraction = ACCURATE_FRACTION if params.method == "euler+cn" else ACCURACY_FRACTION
+    fraction = ACCURATE_FRACTION if params.method == "euler+trbdf2" else ACCURACY_FRACTION
     return float(min(nominal_interval, limit / fraction))
 
 
@@ -286,11 +286,12 @@ def run(
         first deposition) on, e.g. a part fan switching; default: the network's own.
     record : ElementRecord, optional
         Filled with each element's time above Tg, last crossing below it and reheat peak.
-    method : {"euler", "euler+cn"}
+    method : {"euler", "euler+trbdf2"}
         ``"euler"``: forward Euler throughout (the paper's method, the reference).
-        ``"euler+cn"``: forward Euler while printing, then Crank-Nicolson with steps that
-        double from ``dt_max`` up to the spacing of saved frames (the network is fixed and
-        the plate cools slowly, so large implicit steps are accurate there).
+        ``"euler+trbdf2"``: forward Euler while printing and for EXPLICIT_COOLDOWN seconds
+        more, then TR-BDF2 with steps that double from IMPLICIT_FIRST_STEP up to the
+        spacing of saved frames (the network is fixed and the plate cools slowly, so large
+        implicit steps are accurate there).
 
     Returns
     -------
@@ -332,10 +333,10 @@ def run(
 
     K = network.conductance_matrix()
     add_k = _product_adder(K)
-    crank_nicolson = method == "euler+cn"
-    cn_solvers: dict[float, Callable[[np.ndarray], np.ndarray]] = {}
+    implicit_cooldown = method == "euler+trbdf2"
+    implicit_solvers: dict[float, Callable[[np.ndarray], np.ndarray]] = {}
     lap_half: sp.csr_array | None = None
-    h_target = max(dt_max, CN_FIRST_STEP)  # first implicit step
+    h_target = max(dt_max, IMPLICIT_FIRST_STEP)  # first implicit step
     hA = network.face_convection
     rad_face = network.face_radiation
     use_radiation = bool(np.any(rad_face > 0))
@@ -362,7 +363,7 @@ def run(
             diag += (new_ha - hA) * n_open
             hA = new_ha
             cached = None
-            cn_solvers.clear()
+            implicit_solvers.clear()
             lap_half = None
         a, b = group[k], group[k + 1]
         if b > a:
@@ -394,7 +395,7 @@ def run(
         cooling = t_k >= schedule.print_end
         c_air = hA * n_open
         implicit = t_k >= schedule.print_end + EXPLICIT_COOLDOWN - eps
-        if cooling and crank_nicolson and implicit and not use_radiation:
+        if cooling and implicit_cooldown and implicit and not use_radiation:
             if lap_half is None:
                 lap_half = (0.5 * (sp.diags_array(diag) - K)).tocsr()  # L/2, L T = D T - K T
             air_sum, gp_sum = float(c_air.sum()), float(gp.sum())
@@ -408,7 +409,7 @@ def run(
                 h = remaining if remaining <= 1.5 * h_target else h_target
                 ladder = h == h_target or h == params.output_interval_cooling
                 stage1, stage2 = (
-                    _cached_solver(cn_solvers, K, diag, capacity, step, reuse=ladder)
+                    _cached_solver(implicit_solvers, K, diag, capacity, step, reuse=ladder)
                     for step in (TRBDF2_GAMMA * h, 2 * TRBDF2_W * h)
                 )
                 t_mid, t1 = t0 + TRBDF2_GAMMA * h, t0 + h
@@ -438,7 +439,7 @@ def run(
                 remaining = float(times[k + 1] - t0)
                 m += 1
                 if ladder:
-                    h_target = min(CN_GROWTH * h_target, params.output_interval_cooling)
+                    h_target = min(IMPLICIT_GROWTH * h_target, params.output_interval_cooling)
             steps += m
             continue
         m = max(1, math.ceil(interval / dt_max * (1 - 1e-12)))
@@ -552,13 +553,13 @@ def _cached_solver(
     key = float(f"{h:.12g}")
     if key in cache:
         return cache[key]
-    solver = _crank_nicolson_solver(K, diag, capacity, h, direct=reuse)
+    solver = _implicit_solver(K, diag, capacity, h, direct=reuse)
     if reuse:
         cache[key] = solver
     return solver
 
 
-def _crank_nicolson_solver(
+def _implicit_solver(
     K: sp.csr_array, diag: np.ndarray, capacity: np.ndarray, h: float, direct: bool = True
 ) -> Callable[[np.ndarray], np.ndarray]:
     """Solver of ``(C/h + L/2) x = b`` for the fixed network, ``L = diag - K``.

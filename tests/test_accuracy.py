@@ -21,7 +21,7 @@ BOUND_K = 0.5
 def compare(toolpath):
     ref = gd.simulate(toolpath, REFERENCE)
     fast = gd.simulate(toolpath)
-    assert fast.attrs["method"] == "euler+cn"
+    assert fast.attrs["method"] == "euler+trbdf2"
     assert np.array_equal(ref.time.values, fast.time.values)
     diff = np.abs(fast.temperature.values - ref.temperature.values)
     assert np.array_equal(np.isnan(fast.temperature.values), np.isnan(ref.temperature.values))

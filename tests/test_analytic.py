@@ -69,7 +69,7 @@ def test_implicit_cooldown_is_second_order_and_conservative():
         model = single_element_model(
             dt=1e-4,  # the explicit first 3 s stay far below the implicit steps' error
             cooldown=30.0,
-            method="euler+cn",
+            method="euler+trbdf2",
             output_interval_cooling=float(h),
             plate_conductivity=0.01,
         )
@@ -228,3 +228,18 @@ def test_reheating_by_a_later_neighbour():
     assert np.allclose(
         end.time_above_tg.values, end.last_below_tg_time.values - end.deposition_time.values
     )
+
+
+def test_conjugate_gradients_path_matches_the_direct_solver(monkeypatch):
+    """Parts above DIRECT_SOLVE_LIMIT solve their implicit steps by CG: same answer."""
+    import gcode_dem.stepper as stepper
+
+    tp = gd.rectangle(3, 5, 5)
+    p = gd.Parameters(cooldown=60.0)
+    direct = gd.simulate(tp, p)
+    monkeypatch.setattr(stepper, "DIRECT_SOLVE_LIMIT", 0)
+    iterative = gd.simulate(tp, p)
+    assert np.allclose(
+        iterative.temperature.values, direct.temperature.values, atol=1e-6, equal_nan=True
+    )
+    assert iterative.attrs["energy_balance_relative_error"] < 1e-8

@@ -110,6 +110,6 @@ def test_default_steps():
     assert model.time_step == pytest.approx(model.network.stability_limit(493.0) / 5)
     # the default method steps at a fortieth of the limit while printing (about 1 ms)
     model = gd.build_model(gd.paper_dataset(1))
-    assert model.params.method == "euler+cn"
+    assert model.params.method == "euler+trbdf2"
     assert model.time_step == pytest.approx(model.network.stability_limit(493.0) / 40)
     assert 0.9e-3 < model.time_step < 1.1e-3

@@ -12,9 +12,9 @@ import gcode_dem as gd
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# (min, max) K at the six instants with the default parameters (method "euler+cn"); a
+# (min, max) K at the six instants with the default parameters (method "euler+trbdf2"); a
 # change here is a change of the model's results and must be explained in the commit that
-# makes it. (Moving the default from the paper's 8 ms Euler to "euler+cn" moved the print
+# makes it. (Moving the default from the paper's 8 ms Euler to "euler+trbdf2" moved the print
 # figures by up to 0.02 K here, the frames inside the print by up to 3.6 K.)
 PINNED = {
     1: [(335.352, 493.0), (334.9649, 493.0), (322.6215, 324.237), (314.5922, 315.503),
