@@ -94,11 +94,19 @@ def find_contacts(
     width = height if width is None else np.asarray(width, dtype=float)
     w_max = float(width.max()) if n else 0.0
     h_max = float(height.max()) if n else 0.0
+    # search in space with z stretched so that one sphere holds the neighbours on the same
+    # level (out to a bead width) and on the adjacent ones (a layer up, half a width
+    # across) but not two levels away: a third of the candidates of a plain sphere
+    stretch = 0.85 * w_max / h_max if n else 1.0
     reach = (1 + tolerance) * max(
-        w_max, np.hypot(h_max, w_max / 2), float(elements.spacing.max(initial=0.0))
+        np.hypot(w_max, stretch * tolerance * h_max),
+        float(elements.spacing.max(initial=0.0)) * max(1.0, stretch),
     )
+    scaled = pos * np.array([1.0, 1.0, stretch])
     pairs = (
-        cKDTree(pos).query_pairs(reach, output_type="ndarray") if n > 1 else np.empty((0, 2), int)
+        cKDTree(scaled).query_pairs(reach, output_type="ndarray")
+        if n > 1
+        else np.empty((0, 2), int)
     )
     i, j = np.sort(pairs, axis=1).T if len(pairs) else (np.empty(0, int), np.empty(0, int))
     i = i.astype(np.int64)
@@ -112,10 +120,18 @@ def find_contacts(
     consecutive = (elements.road[i] == elements.road[j]) & (j == i + 1)
     level = np.abs(dz) <= tolerance * h_mean
     stacked = np.abs(np.abs(dz) - h_mean) <= tolerance * h_mean
-    touch = (
-        consecutive
-        | (level & (dh <= w_mean * (1 + tolerance)))
-        | (stacked & (dh <= 0.5 * w_mean * (1 + tolerance)))
+    # elements further along a straight stretch of their own road are in line behind their
+    # road neighbours: they would only take a side face from an adjacent road's element
+    # (across a hairpin, where the road doubles back, they do touch)
+    gap = (j - i).astype(float)
+    in_line = np.hypot(dh, dz) >= 0.9 * gap * elements.spacing[i]
+    near_in_road = (elements.road[i] == elements.road[j]) & ~consecutive & in_line
+    touch = consecutive | (
+        ~near_in_road
+        & (
+            (level & (dh <= w_mean * (1 + tolerance)))
+            | (stacked & (dh <= 0.5 * w_mean * (1 + tolerance)))
+        )
     )
     i, j, d, dz, dh, consecutive, level = (a[touch] for a in (i, j, d, dz, dh, consecutive, level))
     vertical = ~consecutive & ~level
@@ -184,19 +200,17 @@ def _one_contact_per_face(
     slot_j = j * N_FACES + face_j
     slots = np.concatenate([slot_i, slot_j])
     rank = np.concatenate([~priority, ~priority]).astype(np.int8)
-    dd = np.concatenate([dist, dist])
-    pair = np.concatenate([np.arange(m), np.arange(m)])
+    # one sort by (slot, road neighbour first, nearest); later rounds keep its order
+    order = np.lexsort((np.concatenate([dist, dist]), rank, slots))
+    pair = np.concatenate([np.arange(m), np.arange(m)])[order]
+    slots = slots[order]
     for _ in range(16):
-        live = np.concatenate([alive & ~settled, alive & ~settled]) | np.concatenate(
-            [settled, settled]
-        )
-        idx = np.flatnonzero(live)
-        order = idx[np.lexsort((dd[idx], rank[idx], slots[idx]))]
-        s = slots[order]
-        winner = np.ones(len(order), bool)
+        live = (alive & ~settled) | settled
+        keep = live[pair]
+        p, s = pair[keep], slots[keep]
+        winner = np.ones(len(s), bool)
         winner[1:] = s[1:] != s[:-1]
-        wins = np.zeros(m, np.int8)
-        np.add.at(wins, pair[order[winner]], 1)
+        wins = np.bincount(p[winner], minlength=m)
         newly = (wins == 2) & alive & ~settled
         if not newly.any():
             break

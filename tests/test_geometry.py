@@ -126,3 +126,31 @@ def test_gcode_writer_writes_every_move(tmp_path):
     area = np.pi * (1.75 / 2) ** 2
     assert e_last == pytest.approx(tp.volume.sum() * 1e9 / area, rel=1e-7)
     assert any(ln.startswith("M104 S219.85") for ln in lines)
+
+
+def test_adjacent_real_roads_touch_across():
+    """Two parallel 0.45 mm roads at 0.2 mm layers: every element touches the other road.
+
+    Elements two apart along their own road are closer than the adjacent road's (0.4 mm
+    against 0.45 mm) but in line behind the road neighbour; they must not take the side face.
+    """
+    import io
+    import math
+
+    area = 0.45 * 0.2  # mm^2 of bead
+    e_per_mm = area / (math.pi * 0.875**2)
+    text = (
+        "G1 X0 Y0 Z0.2 F1200\n"
+        f"G1 X4 E{4 * e_per_mm:.6f}\n"
+        "G0 X0 Y0.45\n"
+        f"G1 X4 E{8 * e_per_mm:.6f}\nM84\n"
+    )
+    model = gd.build_model(gd.read_gcode(io.BytesIO(text.encode())))
+    c = model.contacts
+    assert len(model.elements) == 40
+    across = c.kind == 1  # intralayer: adjacent roads
+    assert across.sum() == 20
+    pos = model.elements.position
+    assert np.allclose(np.abs(pos[c.second[across], 1] - pos[c.first[across], 1]), 0.45e-3)
+    assert np.allclose(pos[c.second[across], 0], pos[c.first[across], 0])
+    assert np.all(c.kind[~across] == 0) and (~across).sum() == 38  # road neighbours
