@@ -229,3 +229,33 @@ def test_interrupted_stream_leaves_no_file(tmp_path):
     with pytest.raises(KeyboardInterrupt):
         gd.run_model(model, progress=stop, output=tmp_path / "x.nc")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_streamed_memory_does_not_grow_with_frames(tmp_path):
+    from gcode_dem.dataset import NetCDFSink
+
+    n = 2000
+    coords = {"x": (np.zeros(n), "m", "x")}
+    sink = NetCDFSink(tmp_path / "s.nc", coords, float32=True)
+    held = sink._buffer.nbytes
+    rng = np.random.default_rng(0)
+    last = None
+    for k in range(20_000):  # 160 MB of float32 frames
+        last = rng.random(n)
+        sink.write(float(k), last, 300.0)
+        assert sink._buffer.nbytes == held and len(sink._times) <= sink._rows
+    assert held <= NetCDFSink.CHUNK_BYTES
+    sink.finish({}, {"title": "t"})
+    with gd.open_result(tmp_path / "s.nc") as ds:
+        assert ds.sizes["time"] == 20_000
+        assert np.allclose(ds.temperature.values[-1], last.astype(np.float32))
+        assert ds.time.values[-1] == 19_999.0
+
+
+def test_open_result_is_lazy(tmp_path):
+    path = tmp_path / "lazy.nc"
+    gd.simulate(gd.rectangle(2, 3, 3), gd.Parameters(cooldown=5.0), output=path).close()
+    ds = gd.open_result(path)
+    assert not isinstance(ds.temperature.variable._data, np.ndarray)  # nothing read yet
+    assert float(ds.temperature.isel(time=-1).max()) > 298.0
+    ds.close()
