@@ -75,9 +75,8 @@ def build_model(toolpath: Toolpath, params: Parameters | None = None) -> Model:
         params = dataclasses.replace(params, plate_temperature=plate_file)
     elements = place_elements(toolpath)
     contacts = find_contacts(elements, params.contact_tolerance, bead_width(elements))
-    is_rectangle = toolpath.source.startswith(("rectangle", "paper dataset"))
-    capacity = "sphere" if is_rectangle else params.element_capacity
-    network = build_network(elements, contacts, params, capacity)
+    # (a rectangle extrudes exactly one sphere per element: both capacities agree there)
+    network = build_network(elements, contacts, params, params.element_capacity)
     file_temp = elements.deposition_temperature
     if not params.deposition_temperature_from_file:
         file_temp = np.full(len(elements), np.nan)
@@ -89,10 +88,7 @@ def build_model(toolpath: Toolpath, params: Parameters | None = None) -> Model:
         )
     rel_time = elements.deposition_time - elements.deposition_time[0]
     schedule = make_schedule(rel_time, params)
-    # nominal deposition interval: element spacing over nozzle speed (median over elements)
-    move_speed = _element_speed(toolpath, elements)
-    nominal = float(np.median(elements.spacing / move_speed))
-    dt = choose_time_step(network, nominal, float(dep_temp.max()), params)
+    dt = choose_time_step(network, _deposition_interval(elements), float(dep_temp.max()), params)
     convection = _fan_schedule(toolpath, elements.deposition_time[0], params)
     return Model(
         toolpath, params, elements, contacts, network, rel_time, dep_temp, schedule, dt, convection
@@ -113,19 +109,12 @@ def _fan_schedule(
     return times, values
 
 
-def _element_speed(toolpath: Toolpath, elements: Elements) -> np.ndarray:
-    """Nozzle speed at each element, m/s, from the toolpath's timing."""
-    durations = np.diff(toolpath.time)
-    lengths = toolpath.move_length
-    with np.errstate(divide="ignore", invalid="ignore"):
-        speed = np.where(durations > 0, lengths / durations, np.inf)
-    ext = np.flatnonzero(toolpath.extruding)
-    # each element's move: same lookup as place_elements, by road order of extruding moves
-    # (speed along a road is what matters; use the road's median to stay robust)
-    road_speed = np.bincount(toolpath.road[ext], weights=speed[ext]) / np.bincount(
-        toolpath.road[ext]
-    )
-    return road_speed[elements.road]
+def _deposition_interval(elements: Elements) -> float:
+    """Typical time between two elements of one road, s (median; inf if no road has two)."""
+    same_road = elements.road[1:] == elements.road[:-1]
+    gaps = np.diff(elements.deposition_time)[same_road]
+    gaps = gaps[gaps > 0]
+    return float(np.median(gaps)) if len(gaps) else float("inf")
 
 
 def simulate(

@@ -1,14 +1,18 @@
-"""Forward-Euler time stepping of the network as elements appear (paper, eqs. 8-9).
+"""Time stepping of the network as elements appear (paper, eqs. 8-9).
 
 Elements are activated in deposition order, each at its deposition time and temperature.
 Between events (depositions, saved frames, the plate reaching ambient, the end) the time
 is cut into equal steps no longer than ``dt_max``, so every event lands exactly.
 
 State lives in full-length vectors; an element that is not yet deposited has temperature
-0 and weight 0, so it neither changes nor feeds its neighbours. A face is exposed
-(convection, optional radiation) until the neighbour it faces is deposited; then it
-conducts. After the last deposition the network is fixed and linear, and each step is
-one sparse product ``T <- A T + b(t)``.
+0 and weight 0, so it neither changes nor feeds its neighbours, and only the deposited
+prefix of the rows is computed. A face is exposed (convection, optional radiation) until
+the neighbour it faces is deposited; then it conducts.
+
+Two methods (``Parameters.method``): ``"euler"``, forward Euler throughout as the paper
+(after the last deposition each step is one sparse product ``T <- A T + b(t)`` on an
+augmented state); ``"euler+trbdf2"`` (default), forward Euler at a finer step while
+printing and for a few seconds more, then TR-BDF2 with growing steps on the fixed network.
 
 The energy balance ``stored + lost to air - gained from plate = deposited`` is tracked
 with the very fluxes of each step, so it closes to round-off.
