@@ -18,7 +18,6 @@ extrusion; retractions, wipes (E < 0 while moving), travels and E-only moves are
 
 from __future__ import annotations
 
-import io
 import math
 import re
 from collections import Counter
@@ -1001,8 +1000,3 @@ def _check_cut_off(report: ReadReport, code, move_line, extruding, n_lines) -> N
             f"the file ends right after an extrusion (line {last_ext + 1} of {n_lines}): "
             "print cut off mid-way?"
         )
-
-
-def _stream(text: str) -> io.BytesIO:
-    """A binary stream of ``text`` (tests and examples)."""
-    return io.BytesIO(text.encode())

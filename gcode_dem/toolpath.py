@@ -10,6 +10,7 @@ sit half a layer height below.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -237,13 +238,7 @@ def paper_dataset(number: int, params: Parameters | None = None) -> Toolpath:
         raise ParameterError("dataset", f"must be 1, 2 or 3 (Table 2), got {number!r}")
     layers, rows, columns = PAPER_DATASETS[number]
     tp = rectangle(layers, rows, columns, params)
-    return _with_source(tp, f"paper dataset {number}: {tp.source}")
-
-
-def _with_source(tp: Toolpath, source: str) -> Toolpath:
-    from dataclasses import replace
-
-    return replace(tp, source=source)
+    return dataclasses.replace(tp, source=f"paper dataset {number}: {tp.source}")
 
 
 def write_gcode(
