@@ -40,7 +40,7 @@ ACCURACY_FRACTION = 5.0
 #: on the paper's parts): explicit Euler then stays within 0.25 K of a 0.5 ms run there.
 ACCURATE_FRACTION = 40.0
 #: Implicit systems up to this many elements are solved by sparse LU, larger ones by CG.
-DIRECT_SOLVE_LIMIT = 60_000
+DIRECT_SOLVE_LIMIT = 20_000  # LU fill of 3D parts grows fast: ~0.2 GB at 20,000
 #: With method "euler+trbdf2": explicit steps go on this long after the last deposition, until
 #: the freshest elements' fast cooling is over (s); then implicit steps start at
 #: IMPLICIT_FIRST_STEP (s) and grow by IMPLICIT_GROWTH up to the spacing of saved frames.
@@ -443,7 +443,10 @@ def run(
                 remaining = float(times[k + 1] - t0)
                 m += 1
                 if ladder:
-                    h_target = min(IMPLICIT_GROWTH * h_target, params.output_interval_cooling)
+                    grown = min(IMPLICIT_GROWTH * h_target, params.output_interval_cooling)
+                    if grown != h_target:
+                        implicit_solvers.clear()  # smaller steps do not come back
+                    h_target = grown
             steps += m
             continue
         m = max(1, math.ceil(interval / dt_max * (1 - 1e-12)))
