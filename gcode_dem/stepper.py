@@ -55,7 +55,7 @@ TRBDF2_W = (1.0 - TRBDF2_GAMMA) / (2.0 - TRBDF2_GAMMA)
 TRBDF2_A = 1.0 / (TRBDF2_GAMMA * (2.0 - TRBDF2_GAMMA))
 TRBDF2_B = (1.0 - TRBDF2_GAMMA) ** 2 / (TRBDF2_GAMMA * (2.0 - TRBDF2_GAMMA))
 #: Relative residual of the conjugate-gradient solves.
-CG_TOLERANCE = 1e-11
+CG_TOLERANCE = 1e-12
 #: A rise smaller than this above an element's running minimum is round-off, not reheating, K.
 REHEAT_TOLERANCE = 1e-6
 
