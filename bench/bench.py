@@ -78,7 +78,8 @@ def accuracy(source: str) -> dict:
     runs = {
         "reference: euler 0.5 ms": gd.Parameters(method="euler", time_step=5e-4),
         "euler (paper step)": gd.Parameters(method="euler"),
-        "euler+trbdf2 (default)": gd.Parameters(),
+        "euler+trbdf2": gd.Parameters(method="euler+trbdf2"),
+        "heun+trbdf2 (default)": gd.Parameters(),
     }
     out = {}
     ref = None

@@ -138,13 +138,15 @@ class Parameters:
     Adv. Drug Deliv. Rev. 107, 2016). Elements above it can still weld."""
 
     # --- numerics and output ---
-    method: str = "euler+trbdf2"
-    """Time integration: ``"euler"``, forward Euler throughout (the paper's; the reference),
-    or ``"euler+trbdf2"``, forward Euler at a finer step while printing, then TR-BDF2 with
-    growing steps once the last element has cooled 3 s (docs/performance.md)."""
+    method: str = "heun+trbdf2"
+    """Time integration (docs/performance.md): ``"heun+trbdf2"``, Heun's second-order
+    explicit steps while printing and 3 s more, then TR-BDF2 with growing steps;
+    ``"euler+trbdf2"``, the same with forward Euler at a finer step; ``"euler"``, forward
+    Euler throughout (the paper's, the reference)."""
     time_step: float | None = None
     """Largest explicit step, s. ``None``: the deposition interval (spacing / speed), at
-    most a fifth (``euler``) or a fortieth (``euler+trbdf2``) of the stability limit."""
+    most a fifth (``euler``), a tenth (``heun+trbdf2``) or a fortieth (``euler+trbdf2``) of
+    the stability limit."""
     output_interval_printing: float = 0.1
     """Spacing of saved frames while printing, s."""
     output_interval_cooling: float = 1.0
@@ -315,7 +317,7 @@ _BOOLEANS = (
 )
 _CHOICES: dict[str, tuple[str, ...]] = {
     "element_capacity": ("extruded", "sphere"),
-    "method": ("euler", "euler+trbdf2"),
+    "method": ("euler", "euler+trbdf2", "heun+trbdf2"),
     "timing": ("feedrate", "acceleration"),
 }
 

@@ -9,10 +9,11 @@ State lives in full-length vectors; an element that is not yet deposited has tem
 prefix of the rows is computed. A face is exposed (convection, optional radiation) until
 the neighbour it faces is deposited; then it conducts.
 
-Two methods (``Parameters.method``): ``"euler"``, forward Euler throughout as the paper
-(after the last deposition each step is one sparse product ``T <- A T + b(t)`` on an
-augmented state); ``"euler+trbdf2"`` (default), forward Euler at a finer step while
-printing and for a few seconds more, then TR-BDF2 with growing steps on the fixed network.
+Methods (``Parameters.method``): ``"euler"``, forward Euler throughout as the paper (after
+the last deposition each step is one sparse product ``T <- A T + b(t)`` on an augmented
+state); ``"heun+trbdf2"`` (default) and ``"euler+trbdf2"``, Heun's or Euler's explicit steps
+while printing and for a few seconds more, then TR-BDF2 with growing steps on the fixed
+network.
 
 The energy balance ``stored + lost to air - gained from plate = deposited`` is tracked
 with the very fluxes of each step, so it closes to round-off.
@@ -39,6 +40,8 @@ ACCURACY_FRACTION = 5.0
 #: With method "euler+trbdf2" the explicit step is at most the stability limit over this (1 ms
 #: on the paper's parts): explicit Euler then stays within 0.25 K of a 0.5 ms run there.
 ACCURATE_FRACTION = 40.0
+#: With method "heun+trbdf2" the explicit step is at most the stability limit over this.
+HEUN_FRACTION = 10.0
 #: Implicit systems up to this many elements are solved by sparse LU, larger ones by CG.
 DIRECT_SOLVE_LIMIT = 20_000  # LU fill of 3D parts grows fast: ~0.2 GB at 20,000
 #: With method "euler+trbdf2": explicit steps go on this long after the last deposition, until
@@ -251,7 +254,9 @@ def choose_time_step(
                 f"{limit:.4g} s of this part",
             )
         return float(params.time_step)
-    fraction = ACCURATE_FRACTION if params.method == "euler+trbdf2" else ACCURACY_FRACTION
+    fraction = {"euler": ACCURACY_FRACTION, "heun+trbdf2": HEUN_FRACTION}.get(
+        params.method, ACCURATE_FRACTION
+    )
     return float(min(nominal_interval, limit / fraction))
 
 
@@ -290,12 +295,13 @@ def run(
         first deposition) on, e.g. a part fan switching; default: the network's own.
     record : ElementRecord, optional
         Filled with each element's time above Tg, last crossing below it and reheat peak.
-    method : {"euler", "euler+trbdf2"}
+    method : {"euler", "euler+trbdf2", "heun+trbdf2"}
         ``"euler"``: forward Euler throughout (the paper's method, the reference).
         ``"euler+trbdf2"``: forward Euler while printing and for EXPLICIT_COOLDOWN seconds
         more, then TR-BDF2 with steps that double from IMPLICIT_FIRST_STEP up to the
         spacing of saved frames (the network is fixed and the plate cools slowly, so large
-        implicit steps are accurate there).
+        implicit steps are accurate there). ``"heun+trbdf2"``: the same with Heun's
+        second-order explicit steps, four times longer.
 
     Returns
     -------
@@ -337,7 +343,8 @@ def run(
 
     K = network.conductance_matrix()
     add_k = _product_adder(K)
-    implicit_cooldown = method == "euler+trbdf2"
+    implicit_cooldown = method in ("euler+trbdf2", "heun+trbdf2")
+    heun = method == "heun+trbdf2"
     implicit_solvers: dict[float, Callable[[np.ndarray], np.ndarray]] = {}
     lap_half: sp.csr_array | None = None
     h_target = max(dt_max, IMPLICIT_FIRST_STEP)  # first implicit step
@@ -452,7 +459,7 @@ def run(
         m = max(1, math.ceil(interval / dt_max * (1 - 1e-12)))
         dt = interval / m
         dtw = dt * w
-        if cooling and not use_radiation:
+        if cooling and not use_radiation and not heun:
             # the network is fixed and linear: one sparse product per step on the
             # augmented state [T, E_air, E_plate, T_plate, 1]
             slope = plate_slope if t_k < cooling_done - eps else 0.0
@@ -493,6 +500,52 @@ def run(
             rad = rad_face[:na] * n_open[:na]
             air_sum = float(air_v.sum())
             gp_sum = float(gp_v.sum())
+            if heun and not use_radiation:
+                # Heun (explicit trapezoidal, 2nd order): T* = T + dt F(T, t),
+                # T1 = T + dt (F(T, t) + F(T*, t + dt)) / 2; conservative, as a mean of fluxes
+                tp_end = (
+                    plate_temperature(t_k + dt * np.arange(1, m + 1), schedule.print_end, params)
+                    if cooling
+                    else tp
+                )
+                k1 = np.empty(na)
+                trial = np.empty(na)
+                before = np.empty(na)
+                sums = np.zeros(na)  # sum of T + T* over the steps (energy accounts)
+                fixed = None if cooling else forcing_air + gp_v * tp[0]
+                for s in range(m):
+                    f1 = fixed if fixed is not None else forcing_air + gp_v * tp[s]
+                    f2 = fixed if fixed is not None else forcing_air + gp_v * tp_end[s]
+                    before[:] = Tv
+                    k1.fill(0.0)
+                    add_k(T, k1)
+                    np.multiply(diag_v, Tv, out=tv)
+                    k1 -= tv
+                    k1 += f1
+                    k1 *= dtw_v
+                    np.add(before, k1, out=trial)
+                    Tv[:] = trial  # F(T*) needs the whole state with the trial values
+                    qv.fill(0.0)
+                    add_k(T, qv)
+                    np.multiply(diag_v, trial, out=tv)
+                    qv -= tv
+                    qv += f2
+                    qv *= dtw_v
+                    qv += k1
+                    qv *= 0.5
+                    np.add(before, qv, out=Tv)
+                    sums += before
+                    sums += trial
+                    if record is not None:
+                        record.step(t_k + s * dt, dt, before, Tv, printing=not cooling)
+                lost_air += 0.5 * dt * (float(air_v @ sums) - 2 * m * t_amb * air_sum)
+                from_plate += (
+                    0.5
+                    * dt
+                    * (gp_sum * float(np.sum(tp[:m]) + np.sum(tp_end[:m])) - float(gp_v @ sums))
+                )
+                steps += m
+                continue
             for s in range(m):
                 lost_air += dt * (float(air_v @ Tv) - t_amb * air_sum)
                 from_plate += dt * (gp_sum * tp[s] - float(gp_v @ Tv))

@@ -21,7 +21,7 @@ BOUND_K = 0.5
 def compare(toolpath):
     ref = gd.simulate(toolpath, REFERENCE)
     fast = gd.simulate(toolpath)
-    assert fast.attrs["method"] == "euler+trbdf2"
+    assert fast.attrs["method"] == "heun+trbdf2"
     assert np.array_equal(ref.time.values, fast.time.values)
     diff = np.abs(fast.temperature.values - ref.temperature.values)
     assert np.array_equal(np.isnan(fast.temperature.values), np.isnan(ref.temperature.values))
@@ -43,7 +43,10 @@ def test_default_method_within_half_a_kelvin_of_the_reference(source):
     worst, fast, ref = compare(source())
     assert worst < BOUND_K
     assert fast.attrs["energy_balance_relative_error"] < 1e-9
-    assert fast.attrs["n_steps"] < ref.attrs["n_steps"] / 10
+    assert fast.attrs["n_steps"] < ref.attrs["n_steps"] / 50
+    # the finer-step Euler variant meets the bound too
+    euler = gd.simulate(source(), gd.Parameters(method="euler+trbdf2"))
+    assert np.nanmax(np.abs(euler.temperature.values - ref.temperature.values)) < BOUND_K
     # the records kept at full step resolution agree too
     assert np.allclose(fast.time_above_tg, ref.time_above_tg, atol=0.05)
 

@@ -243,3 +243,17 @@ def test_conjugate_gradients_path_matches_the_direct_solver(monkeypatch):
         iterative.temperature.values, direct.temperature.values, atol=1e-6, equal_nan=True
     )
     assert iterative.attrs["energy_balance_relative_error"] < 1e-8
+
+
+def test_heun_steps_are_second_order():
+    steps = np.array([8e-3, 4e-3, 2e-3, 1e-3])
+    errors = []
+    for dt in steps:  # a 0.2 s run is all explicit: the implicit steps start after 3 s
+        model = single_element_model(dt=float(dt), cooldown=0.2, method="heun+trbdf2")
+        ds = gd.run_model(model)
+        errors.append(
+            np.max(np.abs(ds.temperature.values[:, 0] - exact_single(model, ds.time.values)))
+        )
+        assert ds.attrs["energy_balance_relative_error"] < 1e-12
+    order = np.polyfit(np.log(steps), np.log(errors), 1)[0]
+    assert order == pytest.approx(2.0, abs=0.15), errors

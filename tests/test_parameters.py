@@ -108,8 +108,12 @@ def test_default_steps():
     slow = gd.Parameters(extruder_speed=0.001, method="euler")  # 0.4 s per element
     model = gd.build_model(gd.rectangle(2, 3, 3, slow), slow)
     assert model.time_step == pytest.approx(model.network.stability_limit(493.0) / 5)
-    # the default method steps at a fortieth of the limit while printing (about 1 ms)
+    # the default method steps at a tenth of the limit while printing (about 4 ms)
     model = gd.build_model(gd.paper_dataset(1))
-    assert model.params.method == "euler+trbdf2"
+    assert model.params.method == "heun+trbdf2"
+    assert model.time_step == pytest.approx(model.network.stability_limit(493.0) / 10)
+    assert 3.9e-3 < model.time_step < 4.2e-3
+    # its Euler variant at a fortieth (about 1 ms)
+    p = gd.Parameters(method="euler+trbdf2")
+    model = gd.build_model(gd.paper_dataset(1, p), p)
     assert model.time_step == pytest.approx(model.network.stability_limit(493.0) / 40)
-    assert 0.9e-3 < model.time_step < 1.1e-3
