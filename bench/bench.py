@@ -144,7 +144,7 @@ def main() -> int:
     if args.reader:
         print(json.dumps(reader(args.reader, args.repeats)))
         return 0
-    print("paper datasets, forward Euler at the deposition interval, print + cooldown")
+    print("paper datasets, default method, print + cooldown")
     print(
         f"{'dataset':>7} {'elements':>8} {'steps':>7} {'simulated':>10} {'build':>7} "
         f"{'stepping (median)':>18} {'min':>7} {'peak RSS':>9} {'energy err':>10}"
