@@ -51,13 +51,15 @@ Fields = dict[str, tuple[np.ndarray, str, str]]  # name -> (values (n,), units, 
 class NetCDFSink:
     """Writes frames to a NetCDF file as they come (see :class:`gcode_dem.stepper.FrameSink`).
 
-    Frames are buffered a chunk at a time (at most ~32 MB, whatever the run's length), so
-    memory does not grow with the number of frames; the time dimension is unlimited,
-    temperatures are chunked along time and element and zlib-compressed. The file lives under
-    a temporary name until :meth:`finish` renames it; :meth:`abort` removes it.
+    Frames are buffered a chunk row at a time (at most ~32 MB, whatever the run's length),
+    so memory does not grow with the number of frames; the time dimension is unlimited,
+    temperatures are chunked along time and element (8192 elements) and zlib-compressed.
+    The file lives under a temporary name until :meth:`finish` renames it; :meth:`abort`
+    removes it.
     """
 
     CHUNK_BYTES = 32 << 20
+    ELEMENT_CHUNK = 8192
 
     def __init__(
         self,
@@ -102,9 +104,16 @@ class NetCDFSink:
                 var[:] = values
             var.setncatts({"units": units, "long_name": long_name})
         self._coordinates = " ".join(names)
-        kw = {"zlib": complevel > 0, "complevel": max(complevel, 1), "fill_value": dtype(np.nan)}
+        kw = {
+            "zlib": complevel > 0,
+            "complevel": max(complevel, 1),
+            "shuffle": True,
+            "fill_value": dtype(np.nan),
+        }
+        # chunks along both: a frame and an element's history each read a fraction
+        chunks = (self._rows, min(n, self.ELEMENT_CHUNK))
         self._temp = nc.createVariable(
-            "temperature", dtype, ("time", "element"), chunksizes=(self._rows, n), **kw
+            "temperature", dtype, ("time", "element"), chunksizes=chunks, **kw
         )
         self._temp.setncatts({**TEMPERATURE_ATTRS, "coordinates": self._coordinates})
         self._plate = nc.createVariable("plate_temperature", "f8", ("time",), chunksizes=(1024,))

@@ -133,6 +133,10 @@ def _histories(plt, ds: xr.Dataset):
     picks = telling_elements(ds)
     time = ds["time"].values
     print_end = float(ds.attrs["print_end_time"])
+    # read only the histories plotted (a big result does not fit in memory whole)
+    chosen = sorted(set(picks.values()))
+    columns = ds["temperature"].isel(element=chosen).values  # one pass through the file
+    histories = {e: columns[:, k] for k, e in enumerate(chosen)}
     fig, (ax_all, ax_print) = plt.subplots(1, 2, figsize=(14, 5), constrained_layout=True)
     for ax, until in ((ax_all, time[-1]), (ax_print, print_end)):
         sel = time <= until + 1e-9
@@ -142,9 +146,7 @@ def _histories(plt, ds: xr.Dataset):
             after = sel & (time > t0)
             ax.plot(
                 np.concatenate([[t0], time[after]]),
-                np.concatenate(
-                    [[ds["deposition_temperature"].values[e]], ds["temperature"].values[after, e]]
-                ),
+                np.concatenate([[ds["deposition_temperature"].values[e]], histories[e][after]]),
                 label=f"{label}: #{e + 1}",
             )
         ax.plot(time[sel], ds["plate_temperature"].values[sel], "k--", label="plate")
