@@ -131,6 +131,12 @@ def main() -> int:
     ap.add_argument("--accuracy", help=argparse.SUPPRESS)
     ap.add_argument("--scaling", help=argparse.SUPPRESS)
     ap.add_argument("--quick", action="store_true", help="skip the accuracy and scaling tables")
+    ap.add_argument(
+        "--sizes",
+        default="10x10x10,10x15x20,20x20x25",
+        help="rectangles (LAYERSxROWSxCOLUMNS, comma-separated) for the scaling table; "
+        "50x50x50 is the issue's 125,000-element case (about 12 minutes today)",
+    )
     args = ap.parse_args()
     if args.accuracy:
         print(json.dumps(accuracy(args.accuracy)))
@@ -220,7 +226,7 @@ def main() -> int:
         f"{'elements':>9} {'print':>8} {'simulated':>10} {'stepping':>9} {'wall':>8} "
         f"{'peak RSS':>9} {'us/elem/sim-s':>14}"
     )
-    for size in ("10x10x10", "10x15x20", "20x20x25"):
+    for size in args.sizes.split(","):
         out = subprocess.run(
             [sys.executable, __file__, "--scaling", size],
             capture_output=True,
