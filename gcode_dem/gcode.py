@@ -37,6 +37,8 @@ MAX_COORDINATE_MM = 10_000.0
 _MAX_NUMBER_CHARS = 12  # longer numbers take the (slow, exact) Python path
 _LETTERS = b"ABCDEFGHIJKLMNOPQRSTUVWXYZ"
 _AXES = "XYZEFIJRSPT"  # words whose values the reader keeps (T: M104 T<n>)
+#: A Z level less than this fraction of a typical layer above another is not stacked on it.
+THIN_LEVEL_FRACTION = 0.5
 _INVALID_NUMBER = 99999  # tenths: command numbers of 10000 and more, or negative
 
 
@@ -942,12 +944,30 @@ def _layers(z_end, z_start, extruding, length, settings):
     else:
         zr = np.round(z, 4)
         uniq, idx = np.unique(zr, return_inverse=True)
-        heights = np.diff(np.concatenate([[0.0], uniq]))
+        heights = _level_heights(uniq)
     layer = np.zeros(len(z_end), np.int32)
     layer[extruding] = idx + 1
     ext_z = z_end[extruding]
     sequential = bool(np.any(np.diff(ext_z) < -1e-3)) and not spiral
     return layer, heights, spiral, sequential
+
+
+def _level_heights(levels: np.ndarray) -> np.ndarray:
+    """Height of each Z level (mm, sorted): down to the highest level below it that is at
+    least half a typical layer lower, else to the plate.
+
+    A level only a sliver above another (a purge line at Z 0.28 beside a first layer at
+    0.30) is not stacked on it: both lie on the plate.
+    """
+    steps = np.diff(np.concatenate([[0.0], levels]))
+    typical = float(np.median(steps))
+    heights = np.empty(len(levels))
+    below = 0  # levels [0, below) are at least half a layer lower than the current one
+    for k, z in enumerate(levels):
+        while below < k and z - levels[below] >= THIN_LEVEL_FRACTION * typical:
+            below += 1
+        heights[k] = z - (levels[below - 1] if below else 0.0)
+    return heights
 
 
 def _events_to_moves(

@@ -129,6 +129,12 @@ def expected_elements(path: str) -> tuple[float, int, list[list[float]]]:
     """Extrusion length over layer height, summed; the number of Z levels; the points."""
     moves, pts = read(path)
     levels = sorted({round(z, 4) for _, z in moves})
-    height = {z: z - (levels[k - 1] if k else 0.0) for k, z in enumerate(levels)}
+    steps = sorted(b - a for a, b in zip([0.0, *levels], levels, strict=False))
+    typical = steps[len(steps) // 2]
+    # a level rests on the highest level at least half a typical layer below it, or the plate
+    height = {}
+    for z in levels:
+        lower = [y for y in levels if z - y >= 0.5 * typical]
+        height[z] = z - (max(lower) if lower else 0.0)
     total = sum(length / height[round(z, 4)] for length, z in moves)
     return total, len(levels), pts

@@ -408,3 +408,19 @@ def test_random_gcode_like_text_raises_only_gcode_errors(text):
         return
     assert np.all(np.isfinite(tp.vertices)) and np.all(tp.volume >= 0)
     assert np.all(np.diff(tp.time) >= 0)
+
+
+def test_a_level_a_sliver_above_another_rests_on_the_plate():
+    # a purge line at Z 0.28 and the part's first layer at Z 0.30 (PrusaSlicer 2.7's
+    # plant sign does this): the first layer is 0.30 high, not 0.02
+    text = (
+        "G1 X0 Y0 Z0.28 F1200\nG1 X50 E2\n"
+        "G1 X10 Y10 Z0.3\nG1 X20 E3\nG1 Z0.6\nG1 X10 E4\nG1 Z0.9\nG1 X20 E5\n" + END
+    )
+    tp, _ = read(text)
+    assert np.allclose(tp.layer_height * 1e3, [0.28, 0.3, 0.3, 0.3])
+    el = place_elements(tp)
+    bottoms = el.position[:, 2] - el.height / 2
+    assert np.allclose(bottoms[el.layer <= 2], 0.0)  # both on the plate
+    model = gd.build_model(tp)
+    assert model.contacts.plate[el.layer <= 2].all()
