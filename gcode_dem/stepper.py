@@ -513,24 +513,15 @@ def run(
                 before = np.empty(na)
                 sums = np.zeros(na)  # sum of T + T* over the steps (energy accounts)
                 fixed = None if cooling else forcing_air + gp_v * tp[0]
+
                 for s in range(m):
                     f1 = fixed if fixed is not None else forcing_air + gp_v * tp[s]
                     f2 = fixed if fixed is not None else forcing_air + gp_v * tp_end[s]
                     before[:] = Tv
-                    k1.fill(0.0)
-                    add_k(T, k1)
-                    np.multiply(diag_v, Tv, out=tv)
-                    k1 -= tv
-                    k1 += f1
-                    k1 *= dtw_v
+                    _increment(k1, add_k, T, diag_v, f1, dtw_v, tv)
                     np.add(before, k1, out=trial)
-                    Tv[:] = trial  # F(T*) needs the whole state with the trial values
-                    qv.fill(0.0)
-                    add_k(T, qv)
-                    np.multiply(diag_v, trial, out=tv)
-                    qv -= tv
-                    qv += f2
-                    qv *= dtw_v
+                    Tv[:] = trial  # the second stage sees the whole state at the trial values
+                    _increment(qv, add_k, T, diag_v, f2, dtw_v, tv)
                     qv += k1
                     qv *= 0.5
                     np.add(before, qv, out=Tv)
@@ -568,6 +559,24 @@ def run(
 
     stored = float(np.sum(network.capacity[active] * (T[active] - t_amb)))
     return EnergyBalance(deposited, stored, lost_air, from_plate), steps
+
+
+def _increment(
+    out: np.ndarray,
+    add_k: Callable[[np.ndarray, np.ndarray], None],
+    T: np.ndarray,
+    diag: np.ndarray,
+    forcing: np.ndarray,
+    dtw: np.ndarray,
+    scratch: np.ndarray,
+) -> None:
+    """``out = dt/C (K T - D T + f)`` on the deposited prefix (the length of ``out``)."""
+    out.fill(0.0)
+    add_k(T, out)
+    np.multiply(diag, T[: len(out)], out=scratch)
+    out -= scratch
+    out += forcing
+    out *= dtw
 
 
 def _product_adder(A: sp.csr_array) -> Callable[[np.ndarray, np.ndarray], None]:
