@@ -88,10 +88,6 @@ class Schedule:
     output_times: np.ndarray
     instants: np.ndarray  # shape (6,), see INSTANT_NAMES
 
-    @property
-    def cooldown(self) -> float:
-        return self.end - self.print_end
-
 
 @dataclass(frozen=True)
 class EnergyBalance:
@@ -404,7 +400,10 @@ def run(
 
         interval = times[k + 1] - t_k
         cooling = t_k >= schedule.print_end
-        c_air = hA * n_open
+        # only the deposited elements (a prefix, in deposition order) change; after the
+        # print that is all of them
+        na = int(group[k + 1])
+        c_air = hA[:na] * n_open[:na]
         implicit = t_k >= schedule.print_end + EXPLICIT_COOLDOWN - eps
         if cooling and implicit_cooldown and implicit and not use_radiation:
             if lap_half is None:
@@ -458,7 +457,7 @@ def run(
             continue
         m = max(1, math.ceil(interval / dt_max * (1 - 1e-12)))
         dt = interval / m
-        dtw = dt * w
+        dtw = dt * w[:na]
         if cooling and not use_radiation and not heun:
             # the network is fixed and linear: one sparse product per step on the
             # augmented state [T, E_air, E_plate, T_plate, 1]
@@ -492,10 +491,8 @@ def run(
                 if cooling
                 else np.full(m, t_plate_print)
             )
-            # only the deposited elements (a prefix, in deposition order) change
-            na = int(group[k + 1])
             Tv, qv, tv = T[:na], q[:na], tmp[:na]
-            diag_v, gp_v, air_v, dtw_v = diag[:na], gp[:na], c_air[:na], dtw[:na]
+            diag_v, gp_v, air_v, dtw_v = diag[:na], gp[:na], c_air, dtw
             forcing_air = air_v * t_amb
             rad = rad_face[:na] * n_open[:na]
             air_sum = float(air_v.sum())
