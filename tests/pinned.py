@@ -1,0 +1,90 @@
+"""Results pinned before the stepping/reader restructuring (issue 9): the cases and how a
+result is reduced to what is stored. ``python tests/pinned.py`` rewrites tests/data/pinned.npz
+(only when a change of the numbers is intended)."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+
+import gcode_dem as gd
+
+HERE = Path(__file__).parent
+SAMPLES = HERE.parent / "samples"
+PINNED = HERE / "data" / "pinned.npz"
+#: Elements whose every frame is stored (spread over the deposition order).
+COLUMNS = 48
+
+
+def _sample(name: str, **changes):
+    params = dataclasses.replace(gd.Parameters(), **changes)
+    return lambda: gd.simulate(SAMPLES / name, params)
+
+
+def _dataset(number: int, **changes):
+    params = dataclasses.replace(gd.Parameters(), **changes)
+    return lambda: gd.simulate(gd.paper_dataset(number, params), params)
+
+
+#: name -> run; every stepping method and path (fan, radiation, pauses) is in one of them
+CASES = {
+    "dataset1": _dataset(1),
+    "dataset2": _dataset(2),
+    "dataset3": _dataset(3),
+    "dataset1_euler": _dataset(1, method="euler", cooldown=30.0),
+    "dataset1_euler_trbdf2": _dataset(1, method="euler+trbdf2"),
+    "dataset1_multirate": _dataset(1, method="multirate"),
+    "dataset1_radiation": _dataset(1, radiation=True, cooldown=20.0),
+    "prusa_box": _sample("prusa_box4x10x2.4_lh0.4_abs_rect100.gcode"),
+    "prusa_box_multirate": _sample("prusa_box4x10x2.4_lh0.4_abs_rect100.gcode", method="multirate"),
+    "cura_box": _sample("cura_box4x10x2.4_lh0.4_rel_lines100.gcode"),
+    "cura_cyl": _sample("cura_cyl10x5_lh0.4_abs_lines20_fwretract.gcode"),
+    "bambu_fan": _sample("bambustudio1.9.7_printsim_square_ring_plate_1.gcode"),
+    "bambu_fan_multirate": _sample(
+        "bambustudio1.9.7_printsim_square_ring_plate_1.gcode", method="multirate"
+    ),
+}
+
+
+def reduce(ds) -> dict[str, np.ndarray]:
+    """What is pinned of a result: frame times, per-frame sum and extremes, every frame of
+    ``COLUMNS`` elements, the per-element and per-contact records and the energy terms."""
+    T = np.asarray(ds.temperature.values, float)
+    n = T.shape[1]
+    cols = np.unique(np.linspace(0, n - 1, COLUMNS).round().astype(int))
+    out = {
+        "time": np.asarray(ds.time.values, float),
+        "sum": np.nansum(T, axis=1),
+        "max": np.nanmax(np.where(np.isnan(T), -np.inf, T), axis=1),
+        "columns": T[:, cols],
+        "plate": np.asarray(ds.plate_temperature.values, float),
+        "energy": np.array(
+            [
+                ds.attrs[k]
+                for k in ("energy_deposited", "energy_stored", "energy_lost_to_air",
+                          "energy_from_plate")
+            ]
+        ),
+    }  # fmt: skip
+    for name in ("time_above_tg", "last_below_tg_time", "reheat_peak_temperature"):
+        out[name] = np.asarray(ds[name].values, float)
+    for name in ("contact_peak_temperature", "contact_bond_time", "contact_healing"):
+        out[name] = np.asarray(ds[name].values, float)
+    return out
+
+
+def main() -> None:
+    arrays = {}
+    for case, run in CASES.items():
+        for key, value in reduce(run()).items():
+            arrays[f"{case}/{key}"] = value
+        print(case, "done")
+    PINNED.parent.mkdir(exist_ok=True)
+    np.savez_compressed(PINNED, **arrays)
+    print(PINNED, PINNED.stat().st_size, "bytes")
+
+
+if __name__ == "__main__":
+    main()
