@@ -6,8 +6,7 @@
 
 from __future__ import annotations
 
-__version__ = "0.1.0"
-
+from ._version import __version__
 from .bonds import bond_summary, reptation_time  # noqa: E402
 from .dataset import open_result, save  # noqa: E402
 from .errors import GcodeDemError, OutputError, ParameterError  # noqa: E402

@@ -23,15 +23,18 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ._version import __version__
 from .atomic import atomic_path
+from .contacts import FACES, KINDS
 from .errors import GcodeDemError, OutputError
+from .stepping.events import INSTANT_NAMES
 
 if TYPE_CHECKING:
     import xarray as xr
 
 
 class MemorySink:
-    """Collects frames in memory (see :class:`gcode_dem.stepper.FrameSink`)."""
+    """Collects frames in memory (see :class:`gcode_dem.stepping.FrameSink`)."""
 
     def __init__(self) -> None:
         self.times: list[float] = []
@@ -53,7 +56,7 @@ Fields = dict[str, tuple[np.ndarray, str, str]]  # name -> (values (n,), units, 
 
 
 class NetCDFSink:
-    """Writes frames to a NetCDF file as they come (see :class:`gcode_dem.stepper.FrameSink`).
+    """Writes frames to a NetCDF file as they come (see :class:`gcode_dem.stepping.FrameSink`).
 
     Frames are buffered a chunk row at a time (at most ~32 MB, whatever the run's length),
     so memory does not grow with the number of frames; the time dimension is unlimited,
@@ -280,3 +283,130 @@ def open_result(path: str | Path) -> xr.Dataset:
         return xr.open_dataset(path, engine="netcdf4", chunks=chunks)
     except (OSError, ValueError) as exc:
         raise GcodeDemError(f"{path}: not a gcode-dem NetCDF result ({exc})") from None
+
+
+# --------------------------------------------------------------------------- schema
+def _feature_labels(model: Any) -> np.ndarray:
+    names = np.array([*model.toolpath.feature_names, ""], dtype=object)
+    return names[model.elements.feature.astype(np.int64)]  # -1 -> ""
+
+
+def element_coords(model: Any) -> Fields:
+    """Coordinates on ``element`` of a :class:`gcode_dem.simulation.Model`'s result."""
+    el = model.elements
+    return {
+        "x": (el.position[:, 0], "m", "element centre x"),
+        "y": (el.position[:, 1], "m", "element centre y"),
+        "z": (el.position[:, 2], "m", "element centre z"),
+        "layer": (el.layer.astype(np.int32), "1", "layer (1 = on the plate)"),
+        "deposition_time": (
+            model.deposition_time,
+            "s",
+            "deposition time since the first deposition",
+        ),
+        "road": (el.road.astype(np.int64), "1", "index of the continuous extrusion (road)"),
+        "deposition_temperature": (model.deposition_temperature, "K", "temperature at deposition"),
+        "feature": (_feature_labels(model), "1", "slicer feature tag (;TYPE:/;FEATURE:)"),
+    }
+
+
+def element_vars(model: Any, record: Any) -> Fields:
+    """Per-element results: an :class:`~gcode_dem.records.ElementRecord`'s, plate contact."""
+    return {
+        "time_above_tg": (
+            record.time_above_tg,
+            "s",
+            "time at or above the glass transition temperature (full step resolution)",
+        ),
+        "last_below_tg_time": (
+            record.last_below_tg,
+            "s",
+            "time of the last crossing below the glass transition (NaN: still above)",
+        ),
+        "reheat_peak_temperature": (
+            record.reheat_peak,
+            "K",
+            "peak temperature when reheated by later deposits (NaN: never reheated)",
+        ),
+        "plate_contact": (
+            model.contacts.plate.astype(np.int8),
+            "1",
+            "1 where the element's down face lies on the build plate",
+        ),
+    }
+
+
+def contact_vars(model: Any, bonds: Any) -> Fields:
+    """Per-contact description and bond results (a
+    :class:`~gcode_dem.records.ContactRecord`, or None when bonds were not followed)."""
+    c = model.contacts
+    kinds = np.array(KINDS, dtype=object)[c.kind.astype(np.int64)]
+    faces = np.array(FACES, dtype=object)
+    if bonds is None:  # track_bonds off: not followed
+        nan = np.full(len(c), np.nan)
+        r = {"peak": nan, "time_above": nan, "time_to_last_below": nan, "healing": nan}
+    else:
+        r = bonds.results()
+    threshold = "the bonding threshold (attribute bond_threshold)"
+    return {
+        "contact_first": (c.first.astype(np.int64), "1", "earlier element of the contact"),
+        "contact_second": (c.second.astype(np.int64), "1", "later element of the contact"),
+        "contact_kind": (kinds, "1", "intrafilament, intralayer or interlayer"),
+        "contact_face": (faces[c.face_first], "1", "face of the earlier element"),
+        "contact_face_second": (faces[c.face_second], "1", "face of the later element"),
+        "contact_formed_time": (
+            model.deposition_time[c.second],
+            "s",
+            "time the contact formed (deposition of the later element)",
+        ),
+        "contact_peak_temperature": (r["peak"], "K", "peak interface temperature"),
+        "contact_bond_time": (r["time_above"], "s", f"time of the interface above {threshold}"),
+        "contact_time_to_last_below": (
+            r["time_to_last_below"],
+            "s",
+            f"from formation to the last fall below {threshold} (NaN: still above)",
+        ),
+        "contact_healing": (
+            r["healing"],
+            "1",
+            "degree of healing min(1, (integral dt / t_rep)^(1/4)) (reptation model)",
+        ),
+    }
+
+
+def result_attrs(model: Any, energy: Any, steps: int, wall: float) -> dict:
+    """Global attributes: parameters with units, provenance, the energy balance, the six
+    instants, the toolpath's metadata."""
+    attrs = dict(model.params.as_attrs())
+    attrs.update(
+        {
+            "title": "gcode-dem thermal history",
+            "source": model.toolpath.source,
+            "gcode_dem_version": __version__,
+            "Conventions": "CF-1.8",
+            "print_end_time": model.schedule.print_end,
+            "print_end_time_units": "s",
+            "end_time": model.schedule.end,
+            "time_step_used": model.time_step,
+            "time_step_used_units": "s",
+            "n_steps": steps,
+            "stepping_wall_time": wall,
+            "stepping_wall_time_units": "s",
+            "instant_times": model.schedule.instants,
+            "instant_names": "; ".join(INSTANT_NAMES),
+            "n_contacts": len(model.contacts),
+            "n_plate_contacts": int(model.contacts.plate.sum()),
+            "energy_deposited": energy.deposited,
+            "energy_stored": energy.stored,
+            "energy_lost_to_air": energy.lost_to_air,
+            "energy_from_plate": energy.from_plate,
+            "energy_units": "J",
+            "energy_balance_relative_error": energy.relative_error,
+            "bond_threshold": model.params.bond_threshold(),
+            "bond_threshold_units": "K",
+            "warnings": "; ".join(model.toolpath.warnings),
+        }
+    )
+    for key, value in model.toolpath.metadata.items():
+        attrs[f"toolpath_{key}"] = value
+    return attrs

@@ -12,24 +12,14 @@ from typing import TYPE_CHECKING, BinaryIO, TextIO
 
 import numpy as np
 
-from . import __version__
-from .bonds import ContactRecord
-from .contacts import FACES, KINDS, Contacts, find_contacts
-from .dataset import Fields, MemorySink, build_dataset
+from .contacts import Contacts, find_contacts
 from .elements import Elements, place_elements
 from .errors import GcodeDemError
 from .network import Network, build_network
 from .parameters import FRAME_SPACING_COOLING, FRAME_SPACING_PRINTING, Parameters
-from .stepper import (
-    INSTANT_NAMES,
-    REHEAT_TOLERANCE,
-    ElementRecord,
-    EnergyBalance,
-    Schedule,
-    choose_time_step,
-    make_schedule,
-    run,
-)
+from .records import REHEAT_TOLERANCE, ContactRecord, ElementRecord
+from .stepping import Observers, Problem, Schedule, choose_time_step, make_schedule, run
+from .stepping.driver import resolve_method
 from .toolpath import Toolpath, check_toolpath
 
 if TYPE_CHECKING:
@@ -50,6 +40,19 @@ class Model:
     schedule: Schedule
     time_step: float
     convection: tuple[np.ndarray, np.ndarray] | None = None  # (times, h) with a part fan
+
+    @property
+    def problem(self) -> Problem:
+        """What the stepper solves."""
+        return Problem(
+            self.network,
+            self.deposition_time,
+            self.deposition_temperature,
+            self.schedule,
+            self.params,
+            self.time_step,
+            self.convection,
+        )
 
 
 def bead_width(elements: Elements) -> np.ndarray:
@@ -102,8 +105,7 @@ def _resolve_numerics(params: Parameters, n: int, print_time: float) -> Paramete
     """Parameters with ``method = "auto"`` and automatic frame spacings made definite."""
     changes: dict = {}
     if params.method == "auto":
-        big = n >= params.multirate_min_elements
-        changes["method"] = "multirate" if big else "heun+trbdf2"
+        changes["method"] = resolve_method(params, n)
     printing, cooling = params.output_interval_printing, params.output_interval_cooling
     if printing is None or cooling is None:
         base_p = printing or FRAME_SPACING_PRINTING
@@ -190,15 +192,17 @@ def run_model(
     not grow with the number of frames) and the file, renamed into place once complete, is
     returned opened lazily; without, the Dataset is assembled in memory.
     """
-    from .dataset import NetCDFSink, open_result
+    from . import dataset as schema
 
-    coords = _element_coords(model)
+    coords = schema.element_coords(model)
     p = model.params
-    sink: MemorySink | NetCDFSink
+    sink: schema.MemorySink | schema.NetCDFSink
     if output is None:
-        sink = MemorySink()
+        sink = schema.MemorySink()
     else:
-        sink = NetCDFSink(output, coords, float32=p.output_float32, complevel=p.output_complevel)
+        sink = schema.NetCDFSink(
+            output, coords, float32=p.output_float32, complevel=p.output_complevel
+        )
     c = model.contacts
     bonds = (
         ContactRecord(
@@ -212,147 +216,15 @@ def run_model(
     )
     start = _time.perf_counter()
     try:
-        energy, steps = run(
-            model.network,
-            model.deposition_time,
-            model.deposition_temperature,
-            model.schedule,
-            p,
-            model.time_step,
-            sink,
-            progress,
-            model.convection,
-            record,
-            p.method,
-        )
+        energy, steps = run(model.problem, Observers(sink, record, progress))
     except BaseException as exc:
-        if isinstance(sink, NetCDFSink):
+        if isinstance(sink, schema.NetCDFSink):
             sink.abort(exc)
         raise
     wall = _time.perf_counter() - start
-    attrs = _attrs(model, energy, steps, wall)
-    element_vars = _element_vars(record)
-    element_vars["plate_contact"] = (
-        model.contacts.plate.astype(np.int8),
-        "1",
-        "1 where the element's down face lies on the build plate",
-    )
-    contact_vars = _contact_vars(model, bonds)
-    if isinstance(sink, NetCDFSink):
-        return open_result(sink.finish(element_vars, attrs, contact_vars))
-    return build_dataset(sink, coords, attrs, element_vars, contact_vars)
-
-
-def _feature_labels(model: Model) -> np.ndarray:
-    names = np.array([*model.toolpath.feature_names, ""], dtype=object)
-    return names[model.elements.feature.astype(np.int64)]  # -1 -> ""
-
-
-def _element_coords(model: Model) -> Fields:
-    el = model.elements
-    return {
-        "x": (el.position[:, 0], "m", "element centre x"),
-        "y": (el.position[:, 1], "m", "element centre y"),
-        "z": (el.position[:, 2], "m", "element centre z"),
-        "layer": (el.layer.astype(np.int32), "1", "layer (1 = on the plate)"),
-        "deposition_time": (
-            model.deposition_time,
-            "s",
-            "deposition time since the first deposition",
-        ),
-        "road": (el.road.astype(np.int64), "1", "index of the continuous extrusion (road)"),
-        "deposition_temperature": (model.deposition_temperature, "K", "temperature at deposition"),
-        "feature": (_feature_labels(model), "1", "slicer feature tag (;TYPE:/;FEATURE:)"),
-    }
-
-
-def _element_vars(record: ElementRecord) -> Fields:
-    return {
-        "time_above_tg": (
-            record.time_above_tg,
-            "s",
-            "time at or above the glass transition temperature (full step resolution)",
-        ),
-        "last_below_tg_time": (
-            record.last_below_tg,
-            "s",
-            "time of the last crossing below the glass transition (NaN: still above)",
-        ),
-        "reheat_peak_temperature": (
-            record.reheat_peak,
-            "K",
-            "peak temperature when reheated by later deposits (NaN: never reheated)",
-        ),
-    }
-
-
-def _contact_vars(model: Model, bonds: ContactRecord | None) -> Fields:
-    c = model.contacts
-    kinds = np.array(KINDS, dtype=object)[c.kind.astype(np.int64)]
-    faces = np.array(FACES, dtype=object)
-    if bonds is None:  # track_bonds off: not followed
-        nan = np.full(len(c), np.nan)
-        r = {"peak": nan, "time_above": nan, "time_to_last_below": nan, "healing": nan}
-    else:
-        r = bonds.results()
-    threshold = "the bonding threshold (attribute bond_threshold)"
-    return {
-        "contact_first": (c.first.astype(np.int64), "1", "earlier element of the contact"),
-        "contact_second": (c.second.astype(np.int64), "1", "later element of the contact"),
-        "contact_kind": (kinds, "1", "intrafilament, intralayer or interlayer"),
-        "contact_face": (faces[c.face_first], "1", "face of the earlier element"),
-        "contact_face_second": (faces[c.face_second], "1", "face of the later element"),
-        "contact_formed_time": (
-            model.deposition_time[c.second],
-            "s",
-            "time the contact formed (deposition of the later element)",
-        ),
-        "contact_peak_temperature": (r["peak"], "K", "peak interface temperature"),
-        "contact_bond_time": (r["time_above"], "s", f"time of the interface above {threshold}"),
-        "contact_time_to_last_below": (
-            r["time_to_last_below"],
-            "s",
-            f"from formation to the last fall below {threshold} (NaN: still above)",
-        ),
-        "contact_healing": (
-            r["healing"],
-            "1",
-            "degree of healing min(1, (integral dt / t_rep)^(1/4)) (reptation model)",
-        ),
-    }
-
-
-def _attrs(model: Model, energy: EnergyBalance, steps: int, wall: float) -> dict:
-    attrs = dict(model.params.as_attrs())
-    attrs.update(
-        {
-            "title": "gcode-dem thermal history",
-            "source": model.toolpath.source,
-            "gcode_dem_version": __version__,
-            "Conventions": "CF-1.8",
-            "print_end_time": model.schedule.print_end,
-            "print_end_time_units": "s",
-            "end_time": model.schedule.end,
-            "time_step_used": model.time_step,
-            "time_step_used_units": "s",
-            "n_steps": steps,
-            "stepping_wall_time": wall,
-            "stepping_wall_time_units": "s",
-            "instant_times": model.schedule.instants,
-            "instant_names": "; ".join(INSTANT_NAMES),
-            "n_contacts": len(model.contacts),
-            "n_plate_contacts": int(model.contacts.plate.sum()),
-            "energy_deposited": energy.deposited,
-            "energy_stored": energy.stored,
-            "energy_lost_to_air": energy.lost_to_air,
-            "energy_from_plate": energy.from_plate,
-            "energy_units": "J",
-            "energy_balance_relative_error": energy.relative_error,
-            "bond_threshold": model.params.bond_threshold(),
-            "bond_threshold_units": "K",
-            "warnings": "; ".join(model.toolpath.warnings),
-        }
-    )
-    for key, value in model.toolpath.metadata.items():
-        attrs[f"toolpath_{key}"] = value
-    return attrs
+    attrs = schema.result_attrs(model, energy, steps, wall)
+    element_vars = schema.element_vars(model, record)
+    contact_vars = schema.contact_vars(model, bonds)
+    if isinstance(sink, schema.NetCDFSink):
+        return schema.open_result(sink.finish(element_vars, attrs, contact_vars))
+    return schema.build_dataset(sink, coords, attrs, element_vars, contact_vars)

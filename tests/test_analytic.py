@@ -11,7 +11,7 @@ import pytest
 import gcode_dem as gd
 from gcode_dem.dataset import MemorySink
 from gcode_dem.network import Network
-from gcode_dem.stepper import Schedule, run
+from gcode_dem.stepping import Observers, Problem, Schedule, run
 
 
 def single_element_model(dt: float | None, cooldown: float = 0.3, **changes):
@@ -110,13 +110,13 @@ def two_element_network(conductance: float, capacity: float) -> Network:
 def test_two_insulated_elements_reach_the_mean():
     g, c = 1.6e-4, 7.5e-5
     net = two_element_network(g, c)
-    params = gd.Parameters(cooldown=6.0, plate_temperature=298.0)
+    params = gd.Parameters(cooldown=6.0, plate_temperature=298.0, method="euler")
     sched = Schedule(
         print_end=0.0, end=6.0, output_times=np.linspace(0, 6, 61), instants=np.zeros(6)
     )
     sink = MemorySink()
     t_dep = np.array([493.0, 393.0])
-    energy, _ = run(net, np.zeros(2), t_dep, sched, params, 1e-4, sink)
+    energy, _ = run(Problem(net, np.zeros(2), t_dep, sched, params, 1e-4), Observers(sink))
     temps = np.array(sink.frames)
     assert np.allclose(temps.mean(axis=1), 443.0, rtol=0, atol=1e-8)  # conserved to round-off
     # the difference decays as exp(-2 G t / C)
@@ -235,12 +235,12 @@ def test_reheating_by_a_later_neighbour():
 
 def test_conjugate_gradients_path_matches_the_direct_solver(monkeypatch):
     """Parts above DIRECT_SOLVE_LIMIT solve their implicit steps by CG: same answer."""
-    import gcode_dem.stepper as stepper
+    from gcode_dem.stepping import kernels
 
     tp = gd.rectangle(3, 5, 5)
     p = gd.Parameters(cooldown=60.0)
     direct = gd.simulate(tp, p)
-    monkeypatch.setattr(stepper, "DIRECT_SOLVE_LIMIT", 0)
+    monkeypatch.setattr(kernels, "DIRECT_SOLVE_LIMIT", 0)
     iterative = gd.simulate(tp, p)
     assert np.allclose(
         iterative.temperature.values, direct.temperature.values, atol=1e-6, equal_nan=True

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 import gcode_dem as gd
-from gcode_dem.bonds import ContactRecord, bond_summary, reptation_time
+from gcode_dem.bonds import bond_summary, reptation_time
+from gcode_dem.records import ContactRecord
 
 
 def isothermal(t_hold: float, **changes):

@@ -216,7 +216,8 @@ def test_interrupted_write_leaves_no_file(tmp_path, monkeypatch):
 
 def test_numerics_do_not_import_xarray_or_cli():
     code = (
-        "import sys, gcode_dem, gcode_dem.stepper, gcode_dem.network, gcode_dem.contacts;"
+        "import sys, gcode_dem, gcode_dem.stepping, gcode_dem.records, gcode_dem.network;"
+        "import gcode_dem.contacts;"
         "import gcode_dem.elements, gcode_dem.toolpath;"
         "m = gcode_dem.build_model(gcode_dem.rectangle(1, 1, 2));"
         "assert 'xarray' not in sys.modules and 'matplotlib' not in sys.modules;"

@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 
 import gcode_dem as gd
-from gcode_dem import multirate
-from gcode_dem.multirate import _fast_set, _quadratic
-from gcode_dem.stepper import TRBDF2_GAMMA
+from gcode_dem.dataset import MemorySink
+from gcode_dem.stepping import Observers, run
+from gcode_dem.stepping.kernels import TRBDF2_GAMMA
+from gcode_dem.stepping.multirate import fast_set, quadratic_through
 
 # a short fast window, so that the fast set empties during a pause of a few seconds
 SMALL = {"method": "multirate", "hot_window": 1.0, "multirate_step": 0.25}
@@ -21,14 +22,14 @@ def test_fast_set_is_the_recent_elements_and_their_rings():
     model = gd.build_model(gd.rectangle(3, 4, 10))
     K = model.network.conductance_matrix()
     in_set = np.zeros(model.network.n, bool)
-    fast = _fast_set(K, 100, 110, 1, in_set)
+    fast = fast_set(K, 100, 110, 1, in_set)
     assert not in_set.any()  # scratch left clean
     assert set(range(100, 110)) <= set(fast)
     ring = set(fast) - set(range(100, 110))
     # ring 1: the older contact neighbours of the core, nothing newer than it
     want = {int(j) for i in range(100, 110) for j in K.indices[K.indptr[i] : K.indptr[i + 1]]}
     assert ring == {j for j in want if j < 100}
-    two = _fast_set(K, 100, 110, 2, in_set)
+    two = fast_set(K, 100, 110, 2, in_set)
     assert set(fast) < set(two) and np.all(np.diff(two) > 0)
 
 
@@ -36,30 +37,26 @@ def test_quadratic_through_the_trbdf2_values():
     h = 0.7
     s = np.array([0.0, TRBDF2_GAMMA * h, h])
     x = 3.0 + 2.0 * s - 5.0 * s**2
-    a, b = _quadratic(np.array([x[0]]), np.array([x[1]]), np.array([x[2]]), h)
+    a, b = quadratic_through(np.array([x[0]]), np.array([x[1]]), np.array([x[2]]), h)
     assert a[0] == pytest.approx(2.0) and b[0] == pytest.approx(-5.0)
 
 
 @pytest.mark.parametrize("capacity", ["sphere", "extruded"])
-def test_multirate_conserves_energy_with_a_slow_set(capacity, monkeypatch):
+def test_multirate_conserves_energy_with_a_slow_set(capacity):
     sizes = []
-    original = multirate._FastSet.__init__
-
-    def spy(self, owner, first_recent, n_next):
-        original(self, owner, first_recent, n_next)
-        sizes.append((self.m, owner.na))
-
-    monkeypatch.setattr(multirate._FastSet, "__init__", spy)
     params = gd.Parameters(element_capacity=capacity, method="multirate")
     tp = gd.rectangle(5, 16, 60, params)
-    ds = gd.simulate(tp, params)
-    assert ds.attrs["energy_balance_relative_error"] < 1e-8
+    model = gd.build_model(tp, params)
+    sink = MemorySink()
+    observers = Observers(sink, macro_step=lambda fast, na: sizes.append((fast, na)))
+    energy, _ = run(model.problem, observers)
+    assert energy.relative_error < 1e-8
     # the slow set took part in most steps, a third of the part or more at the end
     fast, deposited = np.array(sizes).T
     assert np.mean(fast < deposited) > 0.5
     assert fast[-len(fast) // 4] < 0.67 * deposited[-len(fast) // 4]
     explicit = gd.simulate(tp, dataclasses.replace(params, method="heun+trbdf2"))
-    worst = np.nanmax(np.abs(ds.temperature.values - explicit.temperature.values))
+    worst = np.nanmax(np.abs(np.array(sink.frames) - explicit.temperature.values))
     assert worst < 0.5
 
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from pinned import CASES, PINNED, reduce
 
 TOLERANCE = 1e-12

@@ -39,27 +39,23 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from .network import Network, segment_positions
-from .parameters import Parameters
-from .stepper import (
-    EVENT_RESOLUTION,
-    IMPLICIT_GROWTH,
+from ..network import segment_positions
+from ..records import ElementRecord
+from .cooldown import IMPLICIT_GROWTH
+from .events import EVENT_RESOLUTION, merge_times, plate_temperature
+from .explicit import Handover
+from .kernels import (
     TRBDF2_A,
     TRBDF2_GAMMA,
     TRBDF2_W,
-    Deposition,
-    ElementRecord,
-    EnergyBalance,
-    FrameSink,
-    Schedule,
-    _merge_times,
-    _product_adder,
-    convection_at,
+    ImplicitSystem,
+    Operator,
     heun_steps,
-    plate_temperature,
-    reweight_faces,
+    product_adder,
     trbdf2_step,
 )
+from .problem import Observers, Problem
+from .state import State
 
 #: Relative residual of the slow set's conjugate-gradient solves.
 SLOW_CG_TOLERANCE = 1e-10
@@ -79,7 +75,7 @@ class _Rows:
         self.val = K.data[pos]
 
 
-def _fast_set(
+def fast_set(
     K: sp.csr_array, first_recent: int, n_next: int, rings: int, in_set: np.ndarray
 ) -> np.ndarray:
     """Elements ``first_recent .. n_next-1`` and ``rings`` rings of their older neighbours.
@@ -103,7 +99,7 @@ def _fast_set(
     return fast
 
 
-def _quadratic(
+def quadratic_through(
     x0: np.ndarray, x_mid: np.ndarray, x_end: np.ndarray, h: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """``(a, b)`` of ``x0 + a s + b s^2`` through the TR-BDF2 values at ``gamma h`` and ``h``."""
@@ -129,8 +125,8 @@ class _FastSet:
 
     def __init__(self, owner: _Multirate, first_recent: int, n_next: int):
         self.owner = o = owner
-        na0 = o.na
-        self.index = index = _fast_set(o.K, first_recent, n_next, o.params.hot_rings, o.in_set)
+        na0 = o.st.na
+        self.index = index = fast_set(o.K, first_recent, n_next, o.params.hot_rings, o.in_set)
         self.m = m = len(index)
         o.local[index] = np.arange(m)
         rows = _Rows(o.K, index)
@@ -141,16 +137,16 @@ class _FastSet:
             (rows.val[inside], col_local[inside], np.concatenate([[0], np.cumsum(counts)])),
             shape=(m, m),
         )
-        self.add_ff = _product_adder(k_ff)
+        self.add_ff = product_adder(k_ff)
         across = ~inside & (rows.col < na0)  # contacts to the slow set, all formed by t0
         self.fs_row, self.fs_col, self.fs_val = rows.row[across], rows.col[across], rows.val[across]
         self.n_old = int(np.searchsorted(index, na0))  # already deposited
         self.start = {
-            "T": o.T[index],
+            "T": o.st.T[index],
             "w": np.where(np.arange(m) < self.n_old, o.inv_c[index], 0.0),
-            "diag": o.diag[index],
-            "gp": o.gp[index],
-            "air": o.hA[index] * o.n_open[index],
+            "diag": o.st.diag[index],
+            "gp": o.st.gp[index],
+            "air": o.st.hA[index] * o.st.n_open[index],
         }
         self.w_end = o.inv_c[index]
         self.events: list[tuple[float, slice, np.ndarray, np.ndarray, np.ndarray]] = []
@@ -159,13 +155,13 @@ class _FastSet:
         """Deposit this step's elements now (global state) and keep the local changes."""
         o, index = self.owner, self.index
         eps = EVENT_RESOLUTION
-        times = np.unique(o.dep_time[o.na : int(np.searchsorted(o.dep_time, t1 - eps))])
+        times = np.unique(o.dep_time[o.st.na : int(np.searchsorted(o.dep_time, t1 - eps))])
         for td in times:
-            a, b = o.na, int(np.searchsorted(o.dep_time, td + eps, side="right"))
-            ends = o.local[o.activate(b)]
+            a, b = o.st.na, int(np.searchsorted(o.dep_time, td + eps, side="right"))
+            ends = o.local[o.st.deposit(b)]
             new = slice(int(o.local[a]), int(o.local[b - 1]) + 1)
             g = index[ends]
-            self.events.append((float(td), new, ends, o.diag[g], o.hA[g] * o.n_open[g]))
+            self.events.append((float(td), new, ends, o.st.diag[g], o.st.hA[g] * o.st.n_open[g]))
         o.local[index] = -1
 
     def run(
@@ -183,7 +179,7 @@ class _FastSet:
         m, h = self.m, t1 - t0
         t_mid = t0 + TRBDF2_GAMMA * h
         row, col, val = self.fs_row, self.fs_col, self.fs_val
-        b0 = np.bincount(row, val * o.T[col], minlength=m)
+        b0 = np.bincount(row, val * o.st.T[col], minlength=m)
         b1 = np.bincount(row, val * rate[col], minlength=m)
         b2 = np.bincount(row, val * curvature[col], minlength=m)
         tf = self.start["T"].copy()
@@ -192,7 +188,7 @@ class _FastSet:
         printing = t0 < o.schedule.print_end
         event_times = [e[0] for e in self.events]
         frame_times = np.empty(0) if frame_times is None else frame_times
-        bounds = _merge_times(np.concatenate([[t0, t_mid, t1], event_times, frame_times]))
+        bounds = merge_times(np.concatenate([[t0, t_mid, t1], event_times, frame_times]))
         frames: list[np.ndarray] = []
         n_act, w2, steps, k_event = self.n_old, 0.0, 0, 0
         for j in range(len(bounds) - 1):
@@ -201,7 +197,7 @@ class _FastSet:
                 _, new, ends, diag_new, air_new = self.events[k_event]
                 tf[new] = o.dep_temp[self.index[new]]
                 wf[new] = o.inv_c[self.index[new]]
-                gp_f[new] = o.gp[self.index[new]]
+                gp_f[new] = o.st.gp[self.index[new]]
                 diag_f[ends], air_f[ends] = diag_new, air_new
                 if sub is not None:
                     sub.activate(new, tf, s0)
@@ -218,12 +214,11 @@ class _FastSet:
                 if printing
                 else plate_temperature(t0 + offsets, o.schedule.print_end, o.params)
             )
-            lost, gained, sums = heun_steps(
-                self.add_ff, tf, L, wf, diag_f, air_f[:L] * o.t_amb + b0[:L], gp_f, plate,
-                offsets, t0, air_f, o.t_amb, sub, printing, b1, b2,
-            )  # fmt: skip
-            o.lost_air += lost
-            o.from_plate += gained
+            fixed = air_f[:L] * o.t_amb + b0[:L]
+            op = Operator(self.add_ff, L, wf, diag_f, fixed, gp_f, air_f, o.t_amb, b1, b2)
+            lost, gained, sums = heun_steps(op, tf, plate, offsets, t0, sub, printing)
+            o.st.lost_air += lost
+            o.st.from_plate += gained
             w2 += 0.5 * dt * float(np.sum(offsets[:-1] ** 2 + offsets[1:] ** 2))
             steps += n_sub
             integral[int(s0 >= t_mid - eps), :L] += 0.5 * dt * sums
@@ -251,80 +246,35 @@ class _FastSet:
 class _Multirate:
     """State and steps of one run (see the module docstring)."""
 
-    def __init__(
-        self,
-        network: Network,
-        deposition_time: np.ndarray,
-        deposition_temperature: np.ndarray,
-        schedule: Schedule,
-        params: Parameters,
-        dt_fine: float,
-        sink: FrameSink,
-        convection: tuple[np.ndarray, np.ndarray] | None,
-        record: ElementRecord | None,
-    ):
-        self.net, self.params, self.schedule, self.sink = network, params, schedule, sink
-        self.dep_time, self.dep_temp = deposition_time, deposition_temperature
-        self.dt_fine, self.record = dt_fine, record
-        n = self.n = network.n
-        self.t_amb = params.ambient_temperature
-        cooling_done = schedule.print_end + params.plate_cooling_duration()
-        hard = [[schedule.print_end, schedule.end]]
-        if cooling_done < schedule.end:
-            hard.append([cooling_done])
-        self.convection = convection
-        if convection is not None:
-            times = np.asarray(convection[0], float)
-            hard.append(times[(times > 0) & (times < schedule.end)])
-        self.hard_times = _merge_times(np.concatenate(hard))
-
-        self.deposition = Deposition(network)
-        self.K = network.conductance_matrix()
-        self.add_k = _product_adder(self.K)
-        self.capacity = network.capacity
-        self.inv_c = 1.0 / network.capacity
-
-        self.T = np.zeros(n)  # 0 until deposited, so that K @ T ignores the element
-        self.n_open = np.zeros(n)  # exposed faces
-        self.diag = np.zeros(n)  # conductance out of each element, W/K
-        self.gp = np.zeros(n)  # plate conductance of deposited elements, W/K
-        self.hA = network.face_convection.copy()
-        self.h_conv = math.nan
-        self.na = 0  # deposited so far: always the first na elements
+    def __init__(self, problem: Problem, observers: Observers, state: State):
+        self.problem, self.observers, self.st = problem, observers, state
+        self.net, self.params, self.schedule = problem.network, problem.params, problem.schedule
+        self.sink, self.record = observers.sink, observers.record
+        self.dep_time, self.dep_temp = problem.deposition_time, problem.deposition_temperature
+        self.dt_fine = problem.time_step
+        n = self.n = problem.n
+        self.t_amb = self.params.ambient_temperature
+        self.hard_times = problem.hard_times
+        self.K = problem.conductance_matrix
+        self.add_k = product_adder(self.K)
+        self.capacity = self.net.capacity
+        self.inv_c = state.inv_c
         self.in_set = np.zeros(n, bool)
         self.local = np.full(n, -1, np.int64)
         self.buf = np.zeros(n)  # input of K products: zero except what is put in
-        self.deposited = self.lost_air = self.from_plate = 0.0
-        self.steps = 0
         self.prev_t: float | None = None
         self.prev_T = np.zeros(n)
 
     # ------------------------------------------------------------------ state
     def plate(self, t: float) -> float:
-        return float(plate_temperature(t, self.schedule.print_end, self.params))
-
-    def activate(self, b: int) -> np.ndarray:
-        """Deposit elements na..b-1; return the elements whose conductances changed."""
-        a, new = self.na, slice(self.na, b)
-        self.T[new] = self.dep_temp[new]
-        self.deposited += float(self.capacity[new] @ (self.T[new] - self.t_amb))
-        self.na = b
-        return self.deposition.deposit(a, b, self.gp, self.n_open, self.diag, self.hA)
-
-    def update_convection(self, t: float) -> None:
-        if self.convection is None:
-            return
-        h = convection_at(self.convection, t)
-        if h != self.h_conv:
-            self.hA = reweight_faces(self.net, h, self.hA, self.n_open, self.diag)
-            self.h_conv = h
+        return self.problem.plate(t)
 
     def flux(self, na: int, t: float) -> np.ndarray:
         """``(K - D) T + f`` of the first ``na`` elements at time ``t``, W."""
         out = np.zeros(na)
-        self.add_k(self.T, out)
-        out -= self.diag[:na] * self.T[:na]
-        out += self.hA[:na] * self.n_open[:na] * self.t_amb + self.gp[:na] * self.plate(t)
+        self.add_k(self.st.T, out)
+        out -= self.st.diag[:na] * self.st.T[:na]
+        out += self.st.hA[:na] * self.st.n_open[:na] * self.t_amb + self.st.gp[:na] * self.plate(t)
         return out
 
     def k_product(self, na: int, values: np.ndarray, where: np.ndarray) -> np.ndarray:
@@ -345,7 +295,7 @@ class _Multirate:
         buf, prod = self.buf, np.empty(na)
 
         def solve(h: float, rhs: np.ndarray, guess: np.ndarray) -> np.ndarray:
-            coef = self.capacity[:na] / h + 0.5 * self.diag[:na]
+            coef = self.capacity[:na] / h + 0.5 * self.st.diag[:na]
             inv = 1.0 / coef
             inv[fast_rows] = 1.0
 
@@ -401,36 +351,34 @@ class _Multirate:
         extra = None
         if fast_mid is not None and fast_end is not None:
             extra = (self.k_product(na, fast_mid, fast), self.k_product(na, fast_end, fast))
-        x_mid, x_end, lost, gained = trbdf2_step(
-            self.T[:na],
-            h,
+        system = ImplicitSystem(
             self.capacity[:na],
-            self.hA[:na] * self.n_open[:na],
-            self.gp[:na],
+            self.st.hA[:na] * self.st.n_open[:na],
+            self.st.gp[:na],
             self.t_amb,
-            (self.plate(t0), self.plate(t0 + g), self.plate(t0 + h)),
-            flux0,
             solve,
-            extra,
-            guess,
             weight=slow.astype(float),  # the fast rows' exchange is the fast set's to book
         )
-        self.lost_air += lost
-        self.from_plate += gained
+        plate = (self.plate(t0), self.plate(t0 + g), self.plate(t0 + h))
+        x_mid, x_end, lost, gained = trbdf2_step(
+            system, self.st.T[:na], h, plate, flux0, extra, guess
+        )
+        self.st.lost_air += lost
+        self.st.from_plate += gained
         return x_mid, x_end
 
     def whole_step(self, t0: float, h: float) -> None:
         """A TR-BDF2 step of every deposited element, nothing being fast: a pause of the
         print longer than the fast window (after the print the cooldown takes over)."""
-        na = self.na
+        na = self.st.na
         slow = np.ones(na, bool)
         solve = self.cg_solver(na, slow)
-        before = self.T[:na].copy()
+        before = self.st.T[:na].copy()
         _, x_end = self.slow_step(t0, h, na, slow, solve, self.flux(na, t0))
-        self.T[:na] = x_end
+        self.st.T[:na] = x_end
         if self.record is not None:
             self.record.step(t0, h, before, x_end, printing=t0 < self.schedule.print_end)
-        self.steps += 1
+        self.st.steps += 1
 
     # ------------------------------------------------------------------ fast set
     def macro_step(self, t0: float, t1: float, first_recent: int, n_next: int) -> None:
@@ -442,9 +390,11 @@ class _Multirate:
         three TR-BDF2 values) and the slow set solved again against it. (One pass was up
         to 1.8 K off at 0.5 s macro steps on the sample files; two stay within 0.3 K.)
         """
-        T, na0 = self.T, self.na
+        T, na0 = self.st.T, self.st.na
         h = t1 - t0
         fs = _FastSet(self, first_recent, n_next)
+        if self.observers.macro_step is not None:
+            self.observers.macro_step(fs.m, na0)
         slow = np.ones(na0, bool)
         slow[fs.index[: fs.n_old]] = False
         flux0 = self.flux(na0, t0)
@@ -458,19 +408,19 @@ class _Multirate:
         fs.record_events(t0, t1)  # deposit this step's elements (global state)
         solver = self.cg_solver(na0, slow)
         sub = self.record.take(fs.index) if self.record is not None else None
-        energy0 = (self.lost_air, self.from_plate)
+        energy0 = (self.st.lost_air, self.st.from_plate)
         guess: tuple[np.ndarray, np.ndarray] | None = None
         eps = EVENT_RESOLUTION
         out = self.schedule.output_times
         frame_times = out[(out > t0 + eps) & (out < t1 - eps)]
         for final in (False, True):
-            self.lost_air, self.from_plate = energy0
+            self.st.lost_air, self.st.from_plate = energy0
             run = fs.run(t0, t1, rate, curvature, sub if final else None, frame_times)
             x_mid, x_end = guess = self.slow_step(
                 t0, h, na0, slow, solver, flux0, *fs.slow_view(run, h, na0), guess
             )
             if not final:
-                rate, curvature = _quadratic(at_t0, x_mid, x_end, h)
+                rate, curvature = quadratic_through(at_t0, x_mid, x_end, h)
         # refluxing: the fast set sent heat against the predicted slow temperatures, the
         # slow set took it in against its own; the difference goes back to the fast side
         q0, q1 = _Q0 * h, _Q1 * h
@@ -480,7 +430,7 @@ class _Multirate:
         tf = run.temperature
         tf += np.bincount(fs.fs_row, val * (taken - sent), minlength=fs.m) * fs.w_end
         # frames inside the step: the fast set as stepped, the slow set along its quadratic
-        a, b = _quadratic(at_t0, x_mid, x_end, h)
+        a, b = quadratic_through(at_t0, x_mid, x_end, h)
         for tau, snapshot in zip(frame_times, run.frames, strict=True):
             s_ = tau - t0
             shown = np.full(self.n, np.nan)
@@ -493,79 +443,55 @@ class _Multirate:
         if self.record is not None and sub is not None:
             self.record.step(t0, h, at_t0, T[:na0], printing=t0 < self.schedule.print_end)
             self.record.put(fs.index, sub)
-        self.steps += run.steps + 1
+        self.st.steps += run.steps + 1
 
     # ------------------------------------------------------------------ driver
     def write_frame(self, t: float) -> None:
         times = self.schedule.output_times
         k = int(np.searchsorted(times, t - EVENT_RESOLUTION))
         if k < len(times) and abs(times[k] - t) <= EVENT_RESOLUTION:
-            shown = np.where(np.arange(self.n) < self.na, self.T, np.nan)
+            shown = np.where(np.arange(self.n) < self.st.na, self.st.T, np.nan)
             self.sink.write(float(t), shown, self.plate(t))
 
-    def run(self, progress: Callable[[float], None] | None) -> tuple[EnergyBalance, int]:
-        eps, p, sched = EVENT_RESOLUTION, self.params, self.schedule
+    def run(self) -> Handover | None:
+        eps, p, sched, st = EVENT_RESOLUTION, self.params, self.schedule, self.st
+        progress = self.observers.progress
         macro = p.multirate_step
         ladder_cap = max(macro, p.output_interval_cooling)
         h_ladder = macro
         t = 0.0
         while True:
-            self.update_convection(t)
+            st.set_convection(t)
             b = int(np.searchsorted(self.dep_time, t + eps, side="right"))
-            if b > self.na:
-                a = self.na
-                self.activate(b)
+            if b > st.na:
+                a = st.na
+                st.deposit(b)
                 if self.record is not None:
-                    self.record.activate(slice(a, b), self.T, t)
+                    self.record.activate(slice(a, b), st.T, t)
             self.write_frame(t)
             if progress is not None:
                 progress(t)
             if t >= sched.end - eps:
-                break
+                return None
             next_hard = float(self.hard_times[np.searchsorted(self.hard_times, t + eps, "right")])
             first_recent = int(np.searchsorted(self.dep_time, t - p.hot_window, side="left"))
             t1 = t + macro
             if t1 + 0.5 * macro >= next_hard:
                 t1 = next_hard
             n_next = int(np.searchsorted(self.dep_time, t1 - eps, side="left"))
-            at_t = self.T.copy()
+            at_t = st.T.copy()
             if n_next > first_recent:
                 self.macro_step(t, t1, first_recent, n_next)
                 h_ladder = macro
-            elif self.na == self.n and t >= sched.print_end:
+            elif st.na == self.n and t >= sched.print_end:
                 # nothing fast any more and the network fixed: growing steps to the end
-                from .cooldown import run_cooldown
-
-                state = {
-                    "T": self.T,
-                    "diag": self.diag,
-                    "hA": self.hA,
-                    "n_open": self.n_open,
-                    "gp": self.gp,
-                }
-                self.T, air, plate, m = run_cooldown(
-                    self.net,
-                    self.K,
-                    state,
-                    t,
-                    macro,
-                    sched,
-                    p,
-                    self.sink,
-                    self.record,
-                    self.convection,
-                    progress,
-                )
-                self.lost_air += air
-                self.from_plate += plate
-                self.steps += m
-                break
+                return Handover(t, macro)
             else:
                 # nothing fast during a pause of the print: all deposited elements take one
                 # TR-BDF2 step, the steps growing geometrically while nothing happens
                 out = sched.output_times
                 next_frame = float(out[min(np.searchsorted(out, t + eps, "right"), len(out) - 1)])
-                limit = min(next_hard, next_frame, float(self.dep_time[self.na]))
+                limit = min(next_hard, next_frame, float(self.dep_time[st.na]))
                 t1 = limit if t + 1.5 * h_ladder >= limit else t + h_ladder
                 grow = t1 - t == h_ladder
                 self.whole_step(t, t1 - t)
@@ -573,37 +499,12 @@ class _Multirate:
                     h_ladder = min(IMPLICIT_GROWTH * h_ladder, ladder_cap)
             self.prev_t, self.prev_T = t, at_t
             t = t1
-        stored = float(self.capacity[: self.na] @ (self.T[: self.na] - self.t_amb))
-        energy = EnergyBalance(self.deposited, stored, self.lost_air, self.from_plate)
-        return energy, self.steps
 
 
-def run_multirate(
-    network: Network,
-    deposition_time: np.ndarray,
-    deposition_temperature: np.ndarray,
-    schedule: Schedule,
-    params: Parameters,
-    dt_fine: float,
-    sink: FrameSink,
-    progress: Callable[[float], None] | None = None,
-    convection: tuple[np.ndarray, np.ndarray] | None = None,
-    record: ElementRecord | None = None,
-) -> tuple[EnergyBalance, int]:
-    """Step the network from the first deposition to ``schedule.end`` by method "multirate".
+class Multirate:
+    """Method ``"multirate"`` (see the module docstring): steps the print, then hands over
+    to the implicit cooldown once nothing is fast any more. Radiation is not supported (it
+    is not linear)."""
 
-    Same arguments and result as :func:`gcode_dem.stepper.run`; ``dt_fine`` is the
-    explicit step of the fast set, s. Radiation is not supported (it is not linear).
-    """
-    stepper = _Multirate(
-        network,
-        deposition_time,
-        deposition_temperature,
-        schedule,
-        params,
-        dt_fine,
-        sink,
-        convection,
-        record,
-    )
-    return stepper.run(progress)
+    def __call__(self, problem: Problem, observers: Observers, state: State) -> Handover | None:
+        return _Multirate(problem, observers, state).run()

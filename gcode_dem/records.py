@@ -1,0 +1,440 @@
+"""What every element and every contact goes through, at the stepper's full step resolution.
+
+The stepping methods call :meth:`ElementRecord.step` after every step (and the records
+never look at saved frames): time above the glass transition, the last fall below it and
+reheat peaks per element; through :class:`ContactRecord`, per contact the peak interface
+temperature, the time above the bonding threshold and the reptation integral
+(:mod:`gcode_dem.bonds` has the physics of healing).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from .bonds import HealingRate
+from .network import segment_positions
+
+if TYPE_CHECKING:
+    from .parameters import Parameters
+
+try:  # scipy's own CSR kernel: the public product spends more in dispatch than in work
+    from scipy.sparse._sparsetools import csr_matvec as _csr_matvec
+except ImportError:  # pragma: no cover - other scipy layouts
+    import scipy.sparse as _sp
+
+    def _csr_matvec(rows, cols, indptr, indices, data, x, out):  # noqa: ANN001
+        out += _sp.csr_array((data, indices, indptr), shape=(rows, cols)) @ x
+
+
+#: A rise smaller than this above an element's running minimum is round-off, not reheating, K.
+REHEAT_TOLERANCE = 1e-6
+#: Finished contacts leave the followed set at every this many depositions.
+PRUNE_EVERY = 64
+
+
+class ElementRecord:
+    """What every element goes through, kept at full step resolution (never from frames).
+
+    Attributes
+    ----------
+    time_above_tg : ndarray, shape (n,)
+        Time spent at or above the glass transition temperature, s (crossings
+        interpolated within their step).
+    last_below_tg : ndarray, shape (n,)
+        Time of the last crossing below it, s from the first deposition; NaN if still above
+        at the end.
+    reheat_peak : ndarray, shape (n,)
+        Highest temperature reached after having cooled, i.e. when later deposits reheat
+        the element, K; NaN if it never warmed up again. Followed while printing and for
+        as long as anything is above Tg (later rises cannot weld anything).
+    """
+
+    def __init__(self, n: int, tg: float, tolerance: float, contacts: ContactRecord | None = None):
+        self.tg = tg
+        self.tolerance = tolerance
+        self.contacts = contacts
+        self.time_above_tg = np.zeros(n)
+        self.last_below_tg = np.full(n, np.nan)
+        self.reheat_peak = np.full(n, np.nan)
+        self._above = np.zeros(n, bool)
+        self._running_min = np.full(n, np.inf)
+        self.tracking_tg = True
+
+    _ARRAYS = ("time_above_tg", "last_below_tg", "reheat_peak", "_above", "_running_min")
+
+    def take(self, index: np.ndarray) -> ElementRecord:
+        """A record of the elements ``index`` (sorted) alone, and of the contacts between
+        them, renumbered as positions in ``index`` (a copy; see :meth:`put`)."""
+        sub = ElementRecord.__new__(ElementRecord)
+        sub.tg, sub.tolerance, sub.tracking_tg = self.tg, self.tolerance, self.tracking_tg
+        for name in self._ARRAYS:
+            setattr(sub, name, getattr(self, name)[index])
+        sub.contacts = None if self.contacts is None else self.contacts.take(index, len(index))
+        return sub
+
+    def put(self, index: np.ndarray, sub: ElementRecord) -> None:
+        """Write back what ``sub = self.take(index)`` went through."""
+        for name in self._ARRAYS:
+            getattr(self, name)[index] = getattr(sub, name)
+        if self.contacts is not None and sub.contacts is not None:
+            self.contacts.put(sub.contacts)
+
+    def activate(self, new: slice, temperature: np.ndarray, time: float = math.nan) -> None:
+        """Elements ``new`` were deposited at ``time`` (their contacts form then)."""
+        self._above[new] = temperature[new] >= self.tg
+        self._running_min[new] = temperature[new]
+        if self.contacts is not None:
+            self.contacts.activate(new, temperature, time)
+
+    def step(
+        self, t0: float, dt: float, before: np.ndarray, after: np.ndarray, printing: bool
+    ) -> None:
+        """Account one step from ``before`` (at ``t0``) to ``after`` (at ``t0 + dt``).
+
+        ``before`` and ``after`` may cover only the first elements (those deposited).
+        """
+        crossed_up = self._step_elements(t0, dt, before, after, printing)
+        if self.contacts is not None:
+            # the contacts need the elements that rose above their threshold: the same
+            # crossings as Tg's when the thresholds agree
+            same = crossed_up is not None and self.contacts.threshold == self.tg
+            self.contacts.step(t0, dt, before, after, crossed_up if same else None)
+
+    def _step_elements(
+        self, t0: float, dt: float, before: np.ndarray, after: np.ndarray, printing: bool
+    ) -> np.ndarray | None:
+        """The element record's step; returns the elements that rose above Tg (None when
+        Tg is no longer followed)."""
+        if not (printing or self.tracking_tg):
+            return None
+        na = len(after)
+        low = self._running_min[:na]
+        np.minimum(low, after, out=low)
+        rising = after > low + self.tolerance
+        np.fmax(self.reheat_peak[:na], after, out=self.reheat_peak[:na], where=rising)
+        if not self.tracking_tg:
+            return None
+        prev = self._above[:na]
+        above_time = self.time_above_tg[:na]
+        np.add(above_time, dt, out=above_time, where=prev)
+        now = after >= self.tg
+        changed = np.flatnonzero(prev != now)
+        up = changed[:0]
+        if len(changed):
+            b, a = before[changed], after[changed]
+            frac = np.clip((b - self.tg) / (b - a), 0.0, 1.0)  # when within the step
+            down = prev[changed]
+            self.time_above_tg[changed] += np.where(down, -(1 - frac), 1 - frac) * dt
+            fell = changed[down]
+            self.last_below_tg[fell] = t0 + frac[down] * dt
+            up = changed[~down]
+            self.last_below_tg[up] = np.nan
+        prev[:] = now
+        return up
+
+    def maybe_stop(self, temperature: np.ndarray, plate: float, ambient: float) -> None:
+        """Stop following Tg once nothing is, or can again get, above it."""
+        if (
+            self.tracking_tg
+            and not self._above.any()
+            and (self.contacts is None or not self.contacts.any_above())
+            and max(float(temperature.max(initial=-np.inf)), plate, ambient) < self.tg
+        ):
+            self.tracking_tg = False
+
+
+class ContactRecord:
+    """What every contact goes through, at the stepper's full step resolution.
+
+    Attributes (all shape (m,), in the order of the contacts)
+    ----------------------------------------------------------
+    formed_time : s from the first deposition (deposition of the later element); NaN if never.
+    peak : highest interface temperature, K.
+    time_above : time the interface spent at or above the threshold, s.
+    last_below : time of its last crossing below the threshold, s; NaN if still above or
+        never above.
+    ever_above : whether it was ever at or above the threshold.
+    integral : integral of dt / t_rep over the time above the threshold (healing^4).
+
+    Only the *followed* contacts are computed at each step: new ones join at their
+    formation; every :data:`PRUNE_EVERY` depositions those whose interface and both elements
+    are below the threshold leave, and a contact comes back as soon as one of its elements
+    rises above it again (a reheat by a later deposit). Their state is kept in compact
+    arrays with room to grow, so a step is a dozen array operations on the followed
+    contacts and one sparse product for their interface temperatures.
+    """
+
+    _STATE = ("peak", "time_above", "integral", "_above", "_rate_prev", "_tif")
+
+    def __init__(
+        self,
+        first: np.ndarray,
+        second: np.ndarray,
+        weight: np.ndarray,
+        params: Parameters,
+        n_elements: int | None = None,
+    ):
+        self.first = np.asarray(first, np.int64)
+        self.second = np.asarray(second, np.int64)
+        self.weight = np.asarray(weight, float)
+        self.threshold = params.bond_threshold()
+        self.rate = HealingRate(params, self.threshold)
+        m = len(self.first)
+        n = int(max(self.first.max(initial=-1), self.second.max(initial=-1)) + 1)
+        self._setup(max(n, n_elements or 0), m)
+
+    def _setup(self, n: int, m: int) -> None:
+        self._pair_elements = np.stack([self.first, self.second], axis=1)
+        self._pair_weights = np.stack([self.weight, 1.0 - self.weight], axis=1)
+        self.formed_time = np.full(m, np.nan)
+        self.peak = np.full(m, np.nan)
+        self.time_above = np.zeros(m)
+        self.last_below = np.full(m, np.nan)
+        self.ever_above = np.zeros(m, bool)
+        self.integral = np.zeros(m)
+        self._above = np.zeros(m, bool)
+        self._rate_prev = np.zeros(m)
+        self._tif = np.full(m, np.nan)
+        self._followed = np.zeros(m, bool)
+        self._hot_elements = np.zeros(n, bool)
+        # contacts by their later element (formation) and by either element (reheats)
+        order = np.argsort(self.second, kind="stable")
+        self._by_second = order
+        self._second_ptr = np.searchsorted(self.second[order], np.arange(n + 1), side="left")
+        ends = np.concatenate([self.first, self.second])
+        ids = np.concatenate([np.arange(m), np.arange(m)])
+        order = np.argsort(ends, kind="stable")
+        self._of_element = ids[order]
+        self._element_ptr = np.searchsorted(ends[order], np.arange(n + 1), side="left")
+        # the followed contacts, compact, in arrays with room to grow: rows 0.._k-1
+        self._k: int | None = None
+        self._arr: dict[str, np.ndarray] = {}
+        self._cap = self._h0 = 0  # capacity; rows from _h0 on may still be healing
+        self._dirty = True
+        self._activations = 0
+
+    # ------------------------------------------------------------------ the followed set
+    def _contacts_of(self, elements: np.ndarray) -> np.ndarray:
+        return self._of_element[segment_positions(self._element_ptr, elements)[0]]
+
+    def _flush(self) -> None:
+        """Compact state back into the full arrays."""
+        if self._k is not None:
+            k, idx = self._k, self._arr["idx"][: self._k]
+            for name in self._STATE:
+                getattr(self, name)[idx] = self._arr[name][:k]
+            self._k = None
+            self._dirty = True
+
+    def _allocate(self, capacity: int) -> None:
+        """Compact arrays of ``capacity`` rows, keeping the first ``_k`` (if any)."""
+        k = self._k or 0
+        old = self._arr
+        dtypes = {"idx": np.int64, "_above": bool}
+        self._arr = {
+            name: np.zeros(capacity, dtypes.get(name, float)) for name in ("idx", *self._STATE)
+        }
+        self._p_indices = np.zeros(2 * capacity, np.int64)
+        self._p_data = np.zeros(2 * capacity)
+        self._p_indptr = np.arange(0, 2 * capacity + 1, 2, dtype=np.int64)
+        if old and k:
+            for name, values in old.items():
+                self._arr[name][:k] = values[:k]
+            self._p_indices[: 2 * k] = self._p_indices_old[: 2 * k]
+            self._p_data[: 2 * k] = self._p_data_old[: 2 * k]
+        self._cap = capacity
+
+    def _put_rows(self, at: int, ids: np.ndarray, state: dict[str, np.ndarray]) -> None:
+        """Write contacts ``ids`` with ``state`` into compact rows ``at``..."""
+        k = len(ids)
+        rows = slice(at, at + k)
+        a = self._arr
+        a["idx"][rows] = ids
+        for name in self._STATE:
+            a[name][rows] = state[name]
+        # the rows of the interface product: (first, w), (second, 1 - w)
+        p = slice(2 * at, 2 * (at + k))
+        self._p_indices[p] = self._pair_elements[ids].ravel()
+        self._p_data[p] = self._pair_weights[ids].ravel()
+
+    def _grow(self, extra: int) -> None:
+        k = self._k or 0
+        if k + extra > self._cap:
+            self._p_indices_old, self._p_data_old = self._p_indices, self._p_data
+            self._allocate(max(2 * (k + extra), 1024))
+
+    def _rebuild(self, temperature: np.ndarray) -> None:
+        """New followed set: drop contacts now cold at both ends and the interface."""
+        self._flush()
+        idx = np.flatnonzero(self._followed)
+        T, thr = temperature, self.threshold
+        na = len(T)
+        keep = self._above[idx]
+        fa, fb = self.first[idx], self.second[idx]
+        inside = (fa < na) & (fb < na)
+        keep = keep | (
+            inside & ((T[np.minimum(fa, na - 1)] >= thr) | (T[np.minimum(fb, na - 1)] >= thr))
+        )
+        self._followed[idx[~keep]] = False
+        idx = idx[keep]
+        # fully healed contacts first: the rows still healing are then one slice, and the
+        # ones appended later (new contacts) extend it
+        healing = self.integral[idx] < 1.0
+        idx = idx[np.argsort(healing, kind="stable")]
+        self._h0 = len(idx) - int(healing.sum())
+        self._arr = {}
+        self._allocate(max(2 * len(idx), 1024))
+        self._put_rows(0, idx, {name: getattr(self, name)[idx] for name in self._STATE})
+        self._k = len(idx)
+        self._dirty = False
+
+    def activate(self, new: slice, temperature: np.ndarray, time: float) -> None:
+        """Elements ``new`` were deposited at ``time``: their contacts to earlier ones form."""
+        T, thr = temperature, self.threshold
+        self._hot_elements[new] = T[new] >= thr
+        lo, hi = self._second_ptr[new.start], self._second_ptr[new.stop]
+        ids = self._by_second[lo:hi]
+        if not len(ids):
+            return
+        fa, fb, w = self.first[ids], self.second[ids], self.weight[ids]
+        tif = T[fb] + w * (T[fa] - T[fb])
+        above = tif >= thr
+        state = {
+            "peak": tif,
+            "time_above": self.time_above[ids],
+            "integral": self.integral[ids],
+            "_above": above,
+            "_rate_prev": self.rate(tif),
+            "_tif": tif,
+        }
+        self.formed_time[ids] = time
+        self.ever_above[ids] |= above
+        self._followed[ids] = True
+        self._activations += 1
+        if self._dirty or self._k is None or self._activations % PRUNE_EVERY == 0:
+            for name, values in state.items():
+                getattr(self, name)[ids] = values
+            self._dirty = True
+            return
+        # append to the compact set (finished contacts are dropped every PRUNE_EVERY)
+        self._grow(len(ids))
+        self._put_rows(self._k, ids, state)
+        self._k += len(ids)
+
+    def any_above(self) -> bool:
+        self._flush()
+        return bool(self._above.any())
+
+    # ------------------------------------------------------------------ steps
+    def step(
+        self,
+        t0: float,
+        dt: float,
+        before: np.ndarray,
+        after: np.ndarray,
+        risen: np.ndarray | None = None,
+    ) -> None:
+        """Account one step from ``before`` (at ``t0``) to ``after`` (at ``t0 + dt``).
+
+        ``after`` holds element temperatures indexed like the contacts' ends (it may stop
+        after the last deposited element); ``before`` is not needed (each contact keeps
+        its interface temperature of the last step). ``risen``: the elements that rose above
+        the threshold in this step, if the caller knows them.
+        """
+        thr = self.threshold
+        # reheats: an element rising above the threshold brings its contacts back
+        if risen is None:
+            hot = after >= thr
+            known = self._hot_elements[: len(after)]
+            risen = np.flatnonzero(hot > known)
+            known[:] = hot
+        if len(risen):
+            back = self._contacts_of(risen)
+            back = back[~np.isnan(self.formed_time[back]) & ~self._followed[back]]
+            if len(back):
+                self._flush()
+                self._followed[back] = True
+        if self._dirty:
+            self._rebuild(after)
+        k = self._k
+        if not k:
+            return
+        a = self._arr
+        t_b = a["_tif"][:k]
+        t_a = np.zeros(k)
+        _csr_matvec(k, len(after), self._p_indptr, self._p_indices, self._p_data, after, t_a)
+        peak, time_above = a["peak"][:k], a["time_above"][:k]
+        np.fmax(peak, t_a, out=peak)
+        was = a["_above"][:k]
+        now = t_a >= thr
+        np.add(time_above, dt, out=time_above, where=was)
+        flips = now != was
+        if flips.any():
+            # crossings: the part of the step above, interpolated
+            changed = np.flatnonzero(flips)
+            b, af = t_b[changed], t_a[changed]
+            cross = np.clip((b - thr) / (b - af), 0.0, 1.0)
+            down = was[changed]
+            time_above[changed] += np.where(down, cross - 1.0, 1.0 - cross) * dt
+            ids = a["idx"][changed]
+            self.last_below[ids[down]] = t0 + cross[down] * dt
+            self.last_below[ids[~down]] = np.nan
+            self.ever_above[ids[~down]] = True
+        # healing: trapezoidal rule on the rate (exact for a constant temperature);
+        # the fully healed (integral >= 1) rows come before _h0 from the next set change on
+        if self._h0 < k:
+            heal = slice(self._h0, k)
+            r = self.rate(t_a[heal])
+            rate_prev = a["_rate_prev"][heal]
+            a["integral"][heal] += 0.5 * dt * (rate_prev + r)
+            rate_prev[:] = r
+        was[:] = now
+        t_b[:] = t_a
+
+    # ------------------------------------------------------------------ subsets
+    def take(self, elements: np.ndarray, n_local: int) -> ContactRecord:
+        """A record of the contacts between ``elements`` alone, their ends renumbered as
+        positions in ``elements`` (sorted); see :meth:`put`."""
+        self._flush()
+        local = np.full(len(self._element_ptr), -1, np.int64)
+        local[elements] = np.arange(len(elements))
+        cand = np.unique(self._contacts_of(elements))
+        cand = cand[(local[self.first[cand]] >= 0) & (local[self.second[cand]] >= 0)]
+        sub = ContactRecord.__new__(ContactRecord)
+        sub.first, sub.second = local[self.first[cand]], local[self.second[cand]]
+        sub.weight, sub.threshold, sub.rate = self.weight[cand], self.threshold, self.rate
+        sub._setup(n_local, len(cand))
+        for name in (*self._STATE, "formed_time", "last_below", "ever_above", "_followed"):
+            setattr(sub, name, getattr(self, name)[cand])
+        sub._hot_elements = self._hot_elements[elements]
+        sub._ids = cand
+        sub._elements = elements
+        return sub
+
+    def put(self, sub: ContactRecord) -> None:
+        """Write back what ``sub = self.take(...)`` went through."""
+        self._flush()
+        sub._flush()
+        for name in (*self._STATE, "formed_time", "last_below", "ever_above", "_followed"):
+            getattr(self, name)[sub._ids] = getattr(sub, name)
+        self._hot_elements[sub._elements] = sub._hot_elements
+        self._dirty = True
+
+    # ------------------------------------------------------------------ results
+    def results(self) -> dict[str, np.ndarray]:
+        """Per-contact results, shape (m,) each (see the module docstring)."""
+        self._flush()
+        self._dirty = True
+        formed = ~np.isnan(self.formed_time)
+        healing = np.minimum(1.0, self.integral**0.25)
+        to_last = np.where(self.ever_above, self.last_below - self.formed_time, 0.0)
+        to_last = np.where(self._above, np.nan, to_last)
+        return {
+            "peak": self.peak,
+            "time_above": np.where(formed, self.time_above, np.nan),
+            "time_to_last_below": np.where(formed, to_last, np.nan),
+            "healing": np.where(formed, healing, np.nan),
+        }

@@ -1,0 +1,138 @@
+"""After the print: TR-BDF2 steps of the whole, now fixed, network.
+
+Once the last deposits have relaxed, nothing changes fast: the part cools over minutes.
+The steps start short and double up to ``cooldown_max_step``, independent of the spacing
+of saved frames; a frame inside a step is the cubic Hermite interpolant of the step's end
+values and rates (the rates from the fluxes), as accurate as the step itself. Implicit
+systems are factorised once per step size that recurs (sparse LU up to
+:data:`~gcode_dem.stepping.kernels.DIRECT_SOLVE_LIMIT` elements, conjugate gradients
+beyond).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from .events import EVENT_RESOLUTION
+from .kernels import TRBDF2_GAMMA, ImplicitSystem, cached_solver, trbdf2_step
+from .problem import Observers, Problem
+from .state import State
+
+#: Steps grow up to this fraction of the time since the last deposition.
+COOLDOWN_STEP_FRACTION = 0.2
+#: Longest step while anything is above Tg, s: a slow crossing (0.6 K/s near the plate
+#: temperature) moves by 0.1 s per 0.06 K, so crossings need shorter steps than temperatures.
+TRACKING_MAX_STEP = 1.0
+#: The element record follows each step's cubic in this many pieces.
+RECORD_PIECES = 8
+#: Each step of the ladder is this many times the last, up to the longest allowed.
+IMPLICIT_GROWTH = 2.0
+
+
+class _Hermite:
+    """The cubic with values ``x0``, ``x1`` and slopes ``r0``, ``r1`` at ``s = 0`` and ``h``."""
+
+    def __init__(self, x0: np.ndarray, x1: np.ndarray, r0: np.ndarray, r1: np.ndarray, h: float):
+        self.x0, self.x1, self.r0, self.r1, self.h = x0, x1, r0 * h, r1 * h, h
+
+    def __call__(self, s: float) -> np.ndarray:
+        u = s / self.h
+        h00, h10 = (1 + 2 * u) * (1 - u) ** 2, u * (1 - u) ** 2
+        h01, h11 = u * u * (3 - 2 * u), u * u * (u - 1)
+        return h00 * self.x0 + h10 * self.r0 + h01 * self.x1 + h11 * self.r1
+
+
+class Cooldown:
+    """Steps every element of ``state`` from ``t_start`` to the schedule's end (its frame
+    at ``t_start``, if any, is the caller's); ``h_first`` is the first step, s."""
+
+    def __init__(self, problem: Problem, observers: Observers, state: State):
+        self.problem, self.observers, self.state = problem, observers, state
+        self.solvers: dict[float, Callable[[np.ndarray], np.ndarray]] = {}
+
+    def _longest(self, t: float) -> float:
+        """Longest step at ``t``: the part cools more and more slowly, so steps grow up to
+        a fraction of its age (shorter while anything is above Tg)."""
+        p, record = self.problem.params, self.observers.record
+        age = t - self.problem.schedule.print_end
+        longest = min(p.cooldown_max_step, COOLDOWN_STEP_FRACTION * age)
+        if record is not None and record.tracking_tg:
+            longest = min(longest, TRACKING_MAX_STEP)
+        return longest
+
+    def _set_convection(self, t: float) -> None:
+        if self.state.set_convection(t):
+            self.solvers.clear()
+
+    def run(self, t_start: float, h_first: float) -> None:
+        problem, st, eps = self.problem, self.state, EVENT_RESOLUTION
+        end = problem.schedule.end
+        hard = problem.hard_times
+        hard = hard[(hard > t_start + eps) & (hard <= end + eps)]
+        out = problem.schedule.output_times
+        self.frames = out[out > t_start + eps]
+        self.k_frame = 0
+        self._set_convection(t_start)
+        lost_air = from_plate = 0.0
+        t, h_target = float(t_start), float(h_first)
+        while t < end - eps:
+            next_hard = float(hard[np.searchsorted(hard, t + eps, side="right")])
+            h = next_hard - t if t + 1.5 * h_target >= next_hard else h_target
+            ladder = h == h_target
+            # factorise only steps that recur: not those of the growing ladder
+            lost, gained = self._step(t, h, ladder and self._longest(t + h) <= h_target)
+            lost_air += lost
+            from_plate += gained
+            t += h
+            st.steps += 1
+            if ladder:
+                grown = max(h_target, min(IMPLICIT_GROWTH * h_target, self._longest(t)))
+                if grown != h_target:
+                    self.solvers.clear()  # shorter steps do not come back
+                h_target = grown
+            self._set_convection(t)
+            if self.observers.progress is not None:
+                self.observers.progress(t)
+        st.lost_air += lost_air
+        st.from_plate += from_plate
+
+    def _step(self, t: float, h: float, recurs: bool) -> tuple[float, float]:
+        """One TR-BDF2 step from ``t``: frames inside it and the record; returns the energy
+        lost to air and gained from the plate, J."""
+        problem, st, obs = self.problem, self.state, self.observers
+        K, capacity, eps = problem.conductance_matrix, problem.network.capacity, EVENT_RESOLUTION
+        t_amb = problem.params.ambient_temperature
+        T, diag, gp, c_air = st.T, st.diag, st.gp, st.hA * st.n_open
+        g = TRBDF2_GAMMA * h
+        tp0, tp_mid, tp1 = problem.plate(t), problem.plate(t + g), problem.plate(t + h)
+        solvers = self.solvers
+
+        def solve(step: float, rhs: np.ndarray, guess: np.ndarray | None) -> np.ndarray:
+            return cached_solver(solvers, K, diag, capacity, step, reuse=recurs)(rhs)
+
+        flux0 = K @ T - diag * T + c_air * t_amb + gp * tp0
+        system = ImplicitSystem(capacity, c_air, gp, t_amb, solve)
+        x_mid, x_end, lost, gained = trbdf2_step(system, T, h, (tp0, tp_mid, tp1), flux0)
+        t1 = t + h
+        frames, record = self.frames, obs.record
+        tracking = record is not None and record.tracking_tg
+        if tracking or (self.k_frame < len(frames) and frames[self.k_frame] < t1 - eps):
+            # between the ends: the cubic with the step's end values and rates
+            flux1 = K @ x_end - diag * x_end + c_air * t_amb + gp * tp1
+            curve = _Hermite(T, x_end, flux0 / capacity, flux1 / capacity, h)
+        while self.k_frame < len(frames) and frames[self.k_frame] <= t1 + eps:
+            tau = float(frames[self.k_frame])
+            shown = x_end if abs(tau - t1) <= eps else curve(tau - t)
+            obs.sink.write(tau, shown, problem.plate(tau))
+            self.k_frame += 1
+        if record is not None:
+            record.maybe_stop(T, tp0, t_amb)
+            if tracking:
+                # crossings of Tg located on the curve, not on a chord of the step
+                pieces = np.linspace(0.0, h, RECORD_PIECES + 1)
+                for s0, s1 in zip(pieces[:-1], pieces[1:], strict=True):
+                    record.step(t + s0, s1 - s0, curve(s0), curve(s1), False)
+        st.T = x_end
+        return lost, gained

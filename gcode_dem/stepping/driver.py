@@ -1,0 +1,101 @@
+"""Stepping a problem: pick the method, run the print, then the implicit cooldown.
+
+Every method is an object called as ``method(problem, observers, state)``: it steps
+``state`` from the first deposition and either reaches the end (returns None) or hands over
+to :class:`~gcode_dem.stepping.cooldown.Cooldown` (returns a
+:class:`~gcode_dem.stepping.explicit.Handover`). A new integrator is one more entry in
+:data:`METHODS`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from ..errors import ParameterError
+from ..network import Network
+from ..parameters import Parameters
+from .cooldown import Cooldown
+from .events import EnergyBalance
+from .explicit import Explicit, Handover
+from .multirate import Multirate
+from .problem import Observers, Problem
+from .state import State
+
+
+@dataclass(frozen=True)
+class Method:
+    """A stepping method and the fraction of the stability limit its default step is."""
+
+    run: Callable[[Problem, Observers, State], Handover | None]
+    stability_fraction: float
+    #: used instead when the network radiates (the method is linear only)
+    with_radiation: str | None = None
+
+
+#: ``Parameters.method`` -> method. "euler": forward Euler throughout (the paper's, the
+#: reference; a fifth of the limit). "euler+trbdf2": Euler while printing and 3 s more, then
+#: the implicit cooldown (a fortieth: then within 0.25 K of a 0.5 ms run on the paper's
+#: parts). "heun+trbdf2": the same with Heun's second-order steps (a tenth). "multirate":
+#: Heun's steps for the newest elements, TR-BDF2 for the rest (docs/performance.md).
+METHODS: dict[str, Method] = {
+    "euler": Method(Explicit(heun=False, implicit_cooldown=False), 5.0),
+    "euler+trbdf2": Method(Explicit(heun=False, implicit_cooldown=True), 40.0),
+    "heun+trbdf2": Method(Explicit(heun=True, implicit_cooldown=True), 10.0),
+    "multirate": Method(Multirate(), 10.0, with_radiation="heun+trbdf2"),
+}
+
+
+def resolve_method(params: Parameters, n: int) -> str:
+    """``params.method`` made definite for a part of ``n`` elements: ``"auto"`` is
+    ``"multirate"`` from ``multirate_min_elements`` on, ``"heun+trbdf2"`` below."""
+    if params.method != "auto":
+        return params.method
+    return "multirate" if n >= params.multirate_min_elements else "heun+trbdf2"
+
+
+def method_of(problem: Problem) -> Method:
+    """The method that steps ``problem``."""
+    method = METHODS[resolve_method(problem.params, problem.n)]
+    if method.with_radiation is not None and problem.radiation:
+        method = METHODS[method.with_radiation]
+    return method
+
+
+def run(problem: Problem, observers: Observers) -> tuple[EnergyBalance, int]:
+    """Step ``problem`` from the first deposition to ``schedule.end``.
+
+    Returns
+    -------
+    EnergyBalance, int
+        The energy balance (tracked with the very fluxes of each step, so it closes to
+        round-off) and the number of steps taken.
+    """
+    state = State(problem)
+    handover = method_of(problem).run(problem, observers, state)
+    if handover is not None:
+        Cooldown(problem, observers, state).run(handover.time, handover.first_step)
+    return state.energy(), state.steps
+
+
+def choose_time_step(
+    network: Network, nominal_interval: float, max_temperature: float, params: Parameters
+) -> float:
+    """The largest step the stepper may take, s.
+
+    ``params.time_step`` if set (refused above the stability limit), else the nominal
+    deposition interval capped at the method's fraction of the stability limit: at the
+    limit itself the fastest mode would flip sign every step; at a fifth its Euler factor
+    stays above 0.6.
+    """
+    limit = network.stability_limit(max_temperature)
+    if params.time_step is not None:
+        if params.time_step > limit:
+            raise ParameterError(
+                "time_step",
+                f"{params.time_step:g} s is above the forward-Euler stability limit "
+                f"{limit:.4g} s of this part",
+            )
+        return float(params.time_step)
+    fraction = METHODS[params.method].stability_fraction if params.method in METHODS else 40.0
+    return float(min(nominal_interval, limit / fraction))

@@ -1,0 +1,164 @@
+"""Explicit methods: ``"euler"``, ``"euler+trbdf2"`` and ``"heun+trbdf2"``.
+
+Between events (depositions, saved frames, the plate reaching ambient, fan changes, the
+end) the time is cut into equal steps no longer than the problem's ``time_step``, so every
+event lands exactly. Only the deposited prefix of the rows is computed.
+
+``"euler"`` takes forward-Euler steps throughout, as the paper (after the last deposition
+each step is one sparse product ``T <- A T + b(t)`` on an augmented state that carries the
+energy accounts). ``"heun+trbdf2"`` and ``"euler+trbdf2"`` take Heun's or Euler's steps
+while printing and for :data:`EXPLICIT_COOLDOWN` seconds more, then hand over to the
+implicit cooldown (:mod:`gcode_dem.stepping.cooldown`). With radiation (not linear) every
+step is explicit Euler's, to the end.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from .events import EVENT_RESOLUTION, merge_times, plate_temperature
+from .kernels import Operator, augmented_step_matrix, euler_steps, heun_steps, product_adder
+from .problem import Observers, Problem
+from .state import State
+
+#: Explicit steps go on this long after the last deposition, until the freshest elements'
+#: fast cooling is over, s; then the implicit cooldown starts at IMPLICIT_FIRST_STEP, s.
+EXPLICIT_COOLDOWN = 3.0
+IMPLICIT_FIRST_STEP = 0.25
+
+
+@dataclass(frozen=True)
+class Handover:
+    """Where a print method stops and the implicit cooldown goes on: at ``time`` (its
+    frame written), with a first step of ``first_step``, s."""
+
+    time: float
+    first_step: float
+
+
+@dataclass(frozen=True)
+class Explicit:
+    """An explicit print method: Heun's steps or Euler's, then the implicit cooldown or
+    not (see the module docstring)."""
+
+    heun: bool
+    implicit_cooldown: bool
+
+    def __call__(self, problem: Problem, observers: Observers, state: State) -> Handover | None:
+        return _ExplicitRun(self, problem, observers, state).run()
+
+
+class _ExplicitRun:
+    def __init__(self, method: Explicit, problem: Problem, observers: Observers, state: State):
+        self.problem, self.observers, self.state = problem, observers, state
+        self.use_radiation = problem.radiation
+        self.heun = method.heun and not self.use_radiation
+        self.implicit_cooldown = method.implicit_cooldown and not self.use_radiation
+        p, sched, eps = problem.params, problem.schedule, EVENT_RESOLUTION
+        self.cooling_done = sched.print_end + p.plate_cooling_duration()
+        gap = p.plate_temperature - p.ambient_temperature
+        self.plate_slope = -math.copysign(p.plate_cooling_rate, gap) if gap else 0.0
+        dep = problem.deposition_time
+        self.times = times = merge_times(
+            np.concatenate([dep, sched.output_times, problem.hard_times])
+        )
+        ev_of_elem = np.searchsorted(times, dep - eps, side="left")
+        self.group = np.searchsorted(ev_of_elem, np.arange(len(times) + 1), side="left")
+        self.is_output = np.zeros(len(times), bool)
+        self.is_output[np.searchsorted(times, sched.output_times - eps, side="left")] = True
+        self.K = problem.conductance_matrix
+        self.add_k = product_adder(self.K)
+        # ((dt, slope), A T adder) of the augmented Euler step after the print
+        self.cached: tuple[tuple[float, float], Callable] | None = None
+
+    def run(self) -> Handover | None:
+        st, obs, problem = self.state, self.observers, self.problem
+        sched, eps = problem.schedule, EVENT_RESOLUTION
+        times, record = self.times, obs.record
+        last_event = len(times) - 1
+        for k in range(len(times)):
+            t_k = times[k]
+            if st.set_convection(float(t_k)):
+                self.cached = None
+            a, b = int(self.group[k]), int(self.group[k + 1])
+            if b > a:
+                st.deposit(b)
+                if record is not None:
+                    record.activate(slice(a, b), st.T, float(t_k))
+            if self.is_output[k]:
+                obs.sink.write(float(t_k), st.shown(), problem.plate(float(t_k)))
+            if obs.progress is not None:
+                obs.progress(float(t_k))
+            if k == last_event:
+                break
+            cooling = t_k >= sched.print_end
+            implicit = t_k >= sched.print_end + EXPLICIT_COOLDOWN - eps
+            if cooling and self.implicit_cooldown and implicit:
+                # from here on the network is fixed: growing TR-BDF2 steps to the end
+                return Handover(float(t_k), max(problem.time_step, IMPLICIT_FIRST_STEP))
+            interval = times[k + 1] - t_k
+            m = max(1, math.ceil(interval / problem.time_step * (1 - 1e-12)))
+            dt = interval / m
+            # only the deposited elements (a prefix) change; after the print all of them
+            na = int(self.group[k + 1])
+            if cooling and not self.use_radiation and not self.heun:
+                self._augmented(t_k, dt, m)
+            else:
+                self._steps(t_k, dt, m, na, cooling)
+            st.steps += m
+        return None
+
+    def _steps(self, t_k: float, dt: float, m: int, na: int, cooling: bool) -> None:
+        """``m`` steps of Heun's or Euler's on the first ``na`` elements."""
+        st, problem = self.state, self.problem
+        p = problem.params
+        t_amb = p.ambient_temperature
+        offsets = dt * np.arange(m + 1)
+        tp = (
+            plate_temperature(t_k + offsets, problem.schedule.print_end, p)
+            if cooling
+            else np.full(m + 1, p.plate_temperature)
+        )  # at the start and end of every step
+        c_air = st.air(na)
+        op = Operator(self.add_k, na, st.w, st.diag[:na], c_air * t_amb, st.gp[:na], c_air, t_amb)
+        record = self.observers.record
+        if self.heun:
+            lost, gained, _ = heun_steps(op, st.T, tp, offsets, float(t_k), record, not cooling)
+        else:
+            rad = None
+            if self.use_radiation:
+                rad = problem.network.face_radiation[:na] * st.n_open[:na]
+            lost, gained = euler_steps(op, st.T, tp, t_k, dt, rad, record, not cooling)
+        st.lost_air += lost
+        st.from_plate += gained
+
+    def _augmented(self, t_k: float, dt: float, m: int) -> None:
+        """``m`` forward-Euler steps of the fixed linear network after the print: one sparse
+        product per step on the augmented state ``[T, E_air, E_plate, T_plate, 1]``."""
+        st, problem, record = self.state, self.problem, self.observers.record
+        n, t_amb = problem.n, problem.params.ambient_temperature
+        slope = self.plate_slope if t_k < self.cooling_done - EVENT_RESOLUTION else 0.0
+        if self.cached is None or self.cached[0] != (dt, slope):
+            dtw, c_air = dt * st.w, st.air(n)
+            matrix = augmented_step_matrix(self.K, st.diag, dtw, c_air, st.gp, t_amb, dt, slope)
+            self.cached = ((dt, slope), product_adder(matrix))
+        step = self.cached[1]
+        tp0 = problem.plate(float(t_k))
+        y = np.concatenate([st.T, [0.0, 0.0, tp0, 1.0]])
+        out = np.empty_like(y)
+        if record is not None:
+            record.maybe_stop(st.T, tp0, t_amb)
+        follow = record is not None and record.tracking_tg
+        for s in range(m):
+            out.fill(0.0)
+            step(y, out)
+            y, out = out, y
+            if follow:
+                record.step(t_k + s * dt, dt, out[:n], y[:n], printing=False)
+        st.T = y[:n].copy()
+        st.lost_air += float(y[n])
+        st.from_plate += float(y[n + 1])

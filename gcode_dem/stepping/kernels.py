@@ -1,0 +1,359 @@
+"""The numerical kernels the stepping methods share: Heun's explicit steps, forward Euler's,
+one TR-BDF2 step, sparse products without allocation and the implicit solvers.
+
+A kernel knows nothing of depositions, frames or methods: it steps the arrays it is given.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..records import ElementRecord
+
+#: Implicit systems up to this many elements are solved by sparse LU, larger ones by CG.
+DIRECT_SOLVE_LIMIT = 20_000  # LU fill of 3D parts grows fast: ~0.2 GB at 20,000
+#: TR-BDF2 (Bank et al. 1985; Hosea & Shampine 1996): trapezoidal rule to t + gamma h,
+#: then BDF2 to t + h; second order and L-stable, so stiff transients are damped where
+#: Crank-Nicolson would let them ring at large steps.
+TRBDF2_GAMMA = 2.0 - math.sqrt(2.0)
+TRBDF2_W = (1.0 - TRBDF2_GAMMA) / (2.0 - TRBDF2_GAMMA)
+TRBDF2_A = 1.0 / (TRBDF2_GAMMA * (2.0 - TRBDF2_GAMMA))
+TRBDF2_B = (1.0 - TRBDF2_GAMMA) ** 2 / (TRBDF2_GAMMA * (2.0 - TRBDF2_GAMMA))
+#: Relative residual of the conjugate-gradient solves.
+CG_TOLERANCE = 1e-12
+
+
+@dataclass(frozen=True, eq=False)
+class Operator:
+    """``C dT/dt = K T - D T + f(s)`` on the first ``n`` elements of a state, what the
+    explicit kernels step.
+
+    ``K T`` comes from ``add_k`` (on the whole state; elements beyond ``n`` are held),
+    ``w = 1/C`` (0 for elements not yet deposited), ``D = diag`` and ``f(s) = fixed + gp
+    T_plate(s) + lin s + quad s^2``; ``air`` are the convective conductances, W/K (their
+    exchange with air at ``t_amb`` is in ``fixed``; ``air`` books it).
+    """
+
+    add_k: Callable[[np.ndarray, np.ndarray], None]
+    n: int
+    w: np.ndarray
+    diag: np.ndarray
+    fixed: np.ndarray
+    gp: np.ndarray
+    air: np.ndarray
+    t_amb: float
+    lin: np.ndarray | None = None
+    quad: np.ndarray | None = None
+
+
+def heun_steps(
+    op: Operator,
+    T: np.ndarray,
+    plate: np.ndarray,
+    offsets: np.ndarray,
+    t_ref: float,
+    record: ElementRecord | None,
+    printing: bool,
+) -> tuple[float, float, np.ndarray]:
+    """Heun steps of ``op`` on ``T`` (in place), from ``offsets[0]`` to ``offsets[-1]`` in
+    equal steps; ``plate`` is the plate temperature at the offsets.
+
+    Heun's method, the explicit trapezoidal rule: ``T* = T + dt F(T, s)``, ``T1 = T + dt
+    (F(T, s) + F(T*, s + dt)) / 2``, second order and conservative as a mean of fluxes.
+    ``record`` follows every step (its start at ``t_ref + s``).
+
+    Returns
+    -------
+    float, float, ndarray
+        Energy lost to air and gained from the plate over the steps, J, with the very
+        fluxes of the steps; and the sum of ``T + T*`` over the steps, shape (n,) (``dt / 2``
+        times it is each element's temperature integrated over the steps).
+    """
+    n, add_k, t_amb, lin, quad, air = op.n, op.add_k, op.t_amb, op.lin, op.quad, op.air
+    m = len(offsets) - 1
+    dt = float(offsets[1] - offsets[0])
+    Tv, wv, dv, gv = T[:n], op.w[:n], op.diag[:n], op.gp[:n]
+    fixed = op.fixed
+    k1, k2, before, trial, scratch = (np.empty(n) for _ in range(5))
+    sums = np.zeros(n)  # sum of T + T* over the steps (the energy accounts)
+    f_end = np.empty(n)
+
+    def forcing(out: np.ndarray, i: int) -> None:
+        np.multiply(gv, plate[i], out=out)
+        out += fixed[:n]
+        if lin is not None and quad is not None:
+            s = offsets[i]
+            out += (lin[:n] + quad[:n] * s) * s
+
+    forcing(f_end, 0)
+    f_start = np.empty(n)
+    dtw = dt * wv
+    for i in range(m):
+        f_start, f_end = f_end, f_start
+        forcing(f_end, i + 1)
+        before[:] = Tv
+        _increment(k1, add_k, T, dv, f_start, dtw, scratch)
+        np.add(before, k1, out=trial)
+        Tv[:] = trial  # the second stage sees the whole state at the trial values
+        _increment(k2, add_k, T, dv, f_end, dtw, scratch)
+        k2 += k1
+        k2 *= 0.5
+        np.add(before, k2, out=Tv)
+        sums += before
+        sums += trial
+        if record is not None:
+            record.step(t_ref + offsets[i], dt, before, Tv, printing=printing)
+    lost = 0.5 * dt * (float(air[:n] @ sums) - 2 * m * t_amb * float(air[:n].sum()))
+    gained = (
+        0.5 * dt * (float(gv.sum()) * float(plate[:-1].sum() + plate[1:].sum()) - float(gv @ sums))
+    )
+    return lost, gained, sums
+
+
+@dataclass(frozen=True, eq=False)
+class ImplicitSystem:
+    """``C dT/dt = (K - D) T + air T_amb + gp T_plate`` as the TR-BDF2 step sees it.
+
+    ``solve(step, rhs, guess)`` solves ``(C/step + (D - K)/2) x = rhs``; ``weight``
+    selects the elements whose exchange with air and plate is booked (all by default).
+    """
+
+    capacity: np.ndarray
+    air: np.ndarray
+    gp: np.ndarray
+    t_amb: float
+    solve: Callable[[float, np.ndarray, np.ndarray | None], np.ndarray]
+    weight: np.ndarray | None = None
+
+
+def trbdf2_step(
+    system: ImplicitSystem,
+    T: np.ndarray,
+    h: float,
+    plate: tuple[float, float, float],
+    flux0: np.ndarray,
+    extra: tuple[np.ndarray, np.ndarray] | None = None,
+    guess: tuple[np.ndarray, np.ndarray] | None = None,
+) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """One TR-BDF2 step of ``C dT/dt = (K - D) T + c_air T_amb + gp T_plate (+ extra)``.
+
+    Trapezoidal rule to ``gamma h``, then BDF2 to ``h`` (second order, L-stable).
+    ``flux0`` is the right-hand side at the start, ``plate`` the plate temperature at the start, at
+    ``gamma h`` and at ``h``; ``extra`` adds source terms (W) to the stage-1 trapezoid mean
+    and to stage 2; ``guess`` are first guesses of the two stages' solutions.
+
+    Returns
+    -------
+    x_mid, x_end, lost_to_air, from_plate
+        Temperatures at ``gamma h`` and ``h``, and the energies of the step, J: TR-BDF2 is
+        the quadrature ``q0 (F0 + F_mid) + q1 F_end`` of the fluxes.
+    """
+    capacity, c_air, gp, t_amb = system.capacity, system.air, system.gp, system.t_amb
+    solve, weight = system.solve, system.weight
+    g, wh = TRBDF2_GAMMA * h, TRBDF2_W * h
+    tp0, tp_mid, tp1 = plate
+    rate = flux0 / capacity
+    rhs = capacity / g * T + 0.5 * (flux0 + c_air * t_amb + gp * tp_mid)
+    if extra is not None:
+        rhs += 0.5 * extra[0]
+    x_mid = solve(g, rhs, T + g * rate if guess is None else guess[0])
+    # stage 2: C (x - (a x_mid - b T)) / (w h) = (K - D) x + f(t + h)
+    rhs = capacity / wh * (TRBDF2_A * x_mid - TRBDF2_B * T) + c_air * t_amb + gp * tp1
+    if extra is not None:
+        rhs += extra[1]
+    x_end = solve(2 * wh, 0.5 * rhs, x_mid + (h - g) * rate if guess is None else guess[1])
+    q0, q1 = TRBDF2_A * TRBDF2_GAMMA / 2, TRBDF2_W
+    mean_t = q0 * (T + x_mid) + q1 * x_end
+    air, plate_c = (c_air, gp) if weight is None else (weight * c_air, weight * gp)
+    lost = h * float(air @ (mean_t - t_amb))
+    gained = h * float(plate_c @ (q0 * (tp0 + tp_mid) + q1 * tp1 - mean_t))
+    return x_mid, x_end, lost, gained
+
+
+def _increment(
+    out: np.ndarray,
+    add_k: Callable[[np.ndarray, np.ndarray], None],
+    T: np.ndarray,
+    diag: np.ndarray,
+    forcing: np.ndarray,
+    dtw: np.ndarray,
+    scratch: np.ndarray,
+) -> None:
+    """``out = dt/C (K T - D T + f)`` on the deposited prefix (the length of ``out``)."""
+    out.fill(0.0)
+    add_k(T, out)
+    np.multiply(diag, T[: len(out)], out=scratch)
+    out -= scratch
+    out += forcing
+    out *= dtw
+
+
+def product_adder(A: sp.csr_array) -> Callable[[np.ndarray, np.ndarray], None]:
+    """``f(x, out)`` doing ``out += (A @ x)[:len(out)]`` without allocating.
+
+    Uses scipy's own CSR kernel directly when it is there: the public ``A @ x`` spends
+    more time in dispatch than in arithmetic at the paper's sizes (measured: 9 us of
+    15 us per step for 1,500 elements).
+    """
+    try:
+        from scipy.sparse import _sparsetools
+
+        kernel = _sparsetools.csr_matvec
+    except (ImportError, AttributeError):  # pragma: no cover - other scipy layouts
+        kernel = None
+    if kernel is None:  # pragma: no cover
+
+        def add(x: np.ndarray, out: np.ndarray) -> None:
+            out += (A @ x)[: len(out)]
+
+        return add
+    n_row, n_col = A.shape
+    index = np.int32 if max(A.nnz, n_col) < np.iinfo(np.int32).max else np.int64
+    indptr, indices, data = A.indptr.astype(index), A.indices.astype(index), A.data
+
+    def add(x: np.ndarray, out: np.ndarray) -> None:
+        # out may be shorter than A: then only its leading rows are computed
+        rows = len(out)
+        kernel(rows, n_col, indptr[: rows + 1] if rows < n_row else indptr, indices, data, x, out)
+
+    return add
+
+
+def cached_solver(
+    cache: dict[float, Callable[[np.ndarray], np.ndarray]],
+    K: sp.csr_array,
+    diag: np.ndarray,
+    capacity: np.ndarray,
+    h: float,
+    reuse: bool,
+) -> Callable[[np.ndarray], np.ndarray]:
+    """The solver of ``(C/h + L/2) x = b``, factorised once for steps that recur."""
+    key = float(f"{h:.12g}")
+    if key in cache:
+        return cache[key]
+    solver = _implicit_solver(K, diag, capacity, h, direct=reuse)
+    if reuse:
+        cache[key] = solver
+    return solver
+
+
+def _implicit_solver(
+    K: sp.csr_array, diag: np.ndarray, capacity: np.ndarray, h: float, direct: bool = True
+) -> Callable[[np.ndarray], np.ndarray]:
+    """Solver of ``(C/h + L/2) x = b`` for the fixed network, ``L = diag - K``.
+
+    A sparse LU factorisation (SuperLU) for steps used again and again, up to
+    :data:`DIRECT_SOLVE_LIMIT` elements; otherwise conjugate gradients with a Jacobi
+    preconditioner, warm-started from the last solution.
+    """
+    import scipy.sparse.linalg as spla
+
+    matrix = (sp.diags_array(capacity / h + 0.5 * diag) - 0.5 * K).tocsc()
+    if direct and matrix.shape[0] <= DIRECT_SOLVE_LIMIT:
+        # symmetric positive definite: a symmetric ordering, no pivoting (half the fill)
+        lu = spla.splu(
+            matrix,
+            permc_spec="MMD_AT_PLUS_A",
+            diag_pivot_thresh=0.0,
+            options={"SymmetricMode": True},
+        )
+        return lu.solve
+    matrix = matrix.tocsr()
+    inv_diag = 1.0 / matrix.diagonal()
+    precond = spla.LinearOperator(matrix.shape, matvec=lambda v: inv_diag * v, dtype=float)
+    last: list[np.ndarray] = []
+
+    def solve(b: np.ndarray) -> np.ndarray:
+        x0 = last[0] if last else inv_diag * b
+        x, info = spla.cg(matrix, b, x0=x0, rtol=CG_TOLERANCE, atol=0.0, M=precond, maxiter=1000)
+        if info != 0:  # pragma: no cover - the matrix is SPD and diagonally dominant
+            raise RuntimeError(f"conjugate gradients did not converge (info={info})")
+        last[:] = [x]
+        return x
+
+    return solve
+
+
+def augmented_step_matrix(
+    K: sp.csr_array,
+    diag: np.ndarray,
+    dtw: np.ndarray,
+    c_air: np.ndarray,
+    gp: np.ndarray,
+    t_amb: float,
+    dt: float,
+    slope: float,
+) -> sp.csr_array:
+    """One explicit step of the fixed linear network as a single sparse matrix.
+
+    Acts on ``y = [T (n), E_air, E_plate, T_plate, 1]``: the element temperatures step as
+    ``T + dt C^-1 ((K - D) T + c_air T_amb + g_p T_plate)``, the two energy accumulators
+    gain this step's losses to air and gains from the plate, and the plate temperature
+    ramps by ``slope dt``. Shape (n + 4, n + 4).
+    """
+    n = K.shape[0]
+    col = lambda v: sp.csr_array(np.asarray(v, dtype=float).reshape(-1, 1))  # noqa: E731
+    row = lambda v: sp.csr_array(np.asarray(v, dtype=float).reshape(1, -1))  # noqa: E731
+    step = sp.eye_array(n) + sp.diags_array(dtw) @ (K - sp.diags_array(diag))
+    blocks = [
+        [step, None, None, col(dtw * gp), col(dtw * c_air * t_amb)],
+        [row(dt * c_air), sp.eye_array(1), None, None, col([-dt * t_amb * c_air.sum()])],
+        [row(-dt * gp), None, sp.eye_array(1), col([dt * gp.sum()]), None],
+        [None, None, None, sp.eye_array(1), col([slope * dt])],
+        [None, None, None, None, sp.eye_array(1)],
+    ]
+    out = sp.block_array(blocks, format="csr")
+    out.eliminate_zeros()
+    out.sort_indices()
+    return out
+
+
+def euler_steps(
+    op: Operator,
+    T: np.ndarray,
+    plate: np.ndarray,
+    t_ref: float,
+    dt: float,
+    radiation: np.ndarray | None,
+    record: ElementRecord | None,
+    printing: bool,
+) -> tuple[float, float]:
+    """Forward-Euler steps of ``op`` on ``T`` (in place), ``len(plate) - 1`` of them, each
+    ``dt`` long (the paper's eq. 9); ``plate`` at the start of every step.
+
+    ``radiation`` (W/K^4 per element, or None) adds grey-body exchange with the air.
+    Returns the energy lost to air and gained from the plate, J, with the very fluxes of
+    the steps.
+    """
+    n, add_k, t_amb, air, gp, diag = op.n, op.add_k, op.t_amb, op.air, op.gp, op.diag
+    fixed = op.fixed
+    dtw = dt * op.w[:n]
+    Tv = T[:n]
+    qv, tv = np.empty(n), np.empty(n)
+    air_sum = float(air.sum())
+    gp_sum = float(gp.sum())
+    lost = gained = 0.0
+    for s in range(len(plate) - 1):
+        lost += dt * (float(air @ Tv) - t_amb * air_sum)
+        gained += dt * (gp_sum * plate[s] - float(gp @ Tv))
+        qv.fill(0.0)
+        add_k(T, qv)
+        np.multiply(diag, Tv, out=tv)
+        qv -= tv
+        qv += fixed
+        np.multiply(gp, plate[s], out=tv)
+        qv += tv
+        if radiation is not None:
+            t4 = Tv**4
+            lost += dt * float(radiation @ (t4 - t_amb**4))
+            qv += radiation * (t_amb**4 - t4)
+        qv *= dtw
+        Tv += qv
+        if record is not None:
+            record.step(t_ref + s * dt, dt, Tv - qv, Tv, printing=printing)
+    return lost, gained
