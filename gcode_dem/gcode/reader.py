@@ -1,0 +1,409 @@
+"""The reader's pipeline: text -> tokens -> commands -> modal walk -> moves -> Toolpath.
+
+Each stage is a module of this package: :mod:`.source` (load, checks), :mod:`.tokens`,
+:mod:`.codes`, :mod:`.modal` (the state walk as a table of handlers), :mod:`.arcs`,
+:mod:`.timing`, :mod:`.layers`. This module runs them and checks what they give.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import BinaryIO, TextIO
+
+import numpy as np
+
+from ..parameters import Parameters
+from ..toolpath import Toolpath
+from .arcs import expand_arcs
+from .codes import (
+    END_CODES,
+    MOVE_CODES,
+    STATE_COMMANDS,
+    Lines,
+    command_counts,
+    commands,
+    line_codes,
+)
+from .layers import layers_of
+from .modal import Walk, walk
+from .source import GcodeError, check_text, line_text, load
+from .timing import header_time, trapezoid_times
+from .tokens import Tokens, tokenise
+
+MM = 1e-3
+#: Coordinates beyond this (mm, after unit conversion) imply wrong units: no printer is 10 m.
+MAX_COORDINATE_MM = 10_000.0
+
+
+@dataclass
+class ReadReport:
+    """What the reader saw (``gcode-dem inspect``)."""
+
+    source: str
+    lines: int = 0
+    moves: int = 0
+    extrusion_moves: int = 0
+    arcs: int = 0
+    commands: Counter = field(default_factory=Counter)
+    ignored: Counter = field(default_factory=Counter)
+    warnings: list[str] = field(default_factory=list)
+    flavor: str = ""
+    volumetric: bool = False
+    filament_diameter: float = 0.0
+    filament_diameter_source: str = ""
+    header_time: float | None = None
+    time_feedrate: float = 0.0
+    time_acceleration: float = 0.0
+    nozzle_temperatures: list[float] = field(default_factory=list)
+    plate_temperatures: list[float] = field(default_factory=list)
+    fan_commands: int = 0
+    fan_max: float = 0.0
+    extents_mm: np.ndarray | None = None
+    sequential: bool = False
+    spiral: bool = False
+
+
+@dataclass
+class _File:
+    """A loaded, tokenised file: its bytes, name, tokens, commands and settings."""
+
+    buf: bytes
+    name: str
+    tok: Tokens
+    lines: Lines
+    code: np.ndarray  # (lines,) command code of each line, -1 without one
+    settings: dict[str, str]
+
+    def text(self, ln: int) -> str:
+        return line_text(self.buf, self.tok.line_start, self.tok.line_end, ln)
+
+    def error(self, message: str, ln: int) -> GcodeError:
+        return GcodeError(self.name, message, ln + 1, self.text(ln))
+
+
+def read_gcode(
+    source: str | Path | BinaryIO | TextIO,
+    params: Parameters | None = None,
+) -> Toolpath:
+    """Read a G-code file (path, or a binary/text stream) into a Toolpath.
+
+    Raises :class:`GcodeError` (one line: file, line number, problem, text) on input that
+    cannot be a print; recoverable oddities become ``Toolpath.warnings``.
+    """
+    params = params or Parameters()
+    toolpath, _ = read_gcode_report(
+        source, params, acceleration_time=params.timing == "acceleration"
+    )
+    return toolpath
+
+
+def read_gcode_report(
+    source: str | Path | BinaryIO | TextIO,
+    params: Parameters | None = None,
+    *,
+    acceleration_time: bool = True,
+) -> tuple[Toolpath, ReadReport]:
+    """:func:`read_gcode` plus a :class:`ReadReport` of what was seen.
+
+    ``acceleration_time``: also time the moves with trapezoidal profiles (always done when
+    ``params.timing`` is ``"acceleration"``).
+    """
+    params = params or Parameters()
+    f = _open(source)
+    report = ReadReport(source=f.name, lines=f.tok.n_lines)
+    report.flavor = f.settings.get("flavor", "")
+    report.volumetric = report.flavor.lower() == "ultigcode"
+    if not f.buf.endswith(b"\n"):
+        last = f.text(f.tok.n_lines - 1)
+        report.warnings.append(
+            f"file does not end with a newline; last line may be truncated: {last.strip()[:60]!r}"
+        )
+    _classify(f, report)
+    w = walk(f.lines, params)
+    _walk_report(w, report)
+    mv = _moves(f, w, report, params)
+    extruding = (mv["de"] > 0) & (mv["length"] > 0)
+    if not extruding.any():
+        raise GcodeError(f.name, "no extrusion: no move adds material (net positive E with motion)")
+    volume_mm3 = _volume(f, mv["de"], extruding, report, params)
+    feed, duration = _timing(f, mv, w, extruding, report, params, acceleration_time)
+    return _toolpath(f, mv, w, extruding, volume_mm3, feed, duration, report), report
+
+
+def _open(source: str | Path | BinaryIO | TextIO) -> _File:
+    buf, name = load(source)
+    check_text(buf, name)
+    tok = tokenise(buf, name)
+    lines = commands(tok)
+    return _File(buf, name, tok, lines, line_codes(lines.letter, lines.number), _settings(buf))
+
+
+def _classify(f: _File, report: ReadReport) -> None:
+    """Count commands (known and ignored, macros by name), warn of lines without a command,
+    refuse malformed words and numbers on executed commands."""
+    code, lines, tok = f.code, f.lines, f.tok
+    is_tool = lines.letter == ord("T")
+    known = np.isin(code, MOVE_CODES) | np.isin(code, np.array(list(STATE_COMMANDS))) | is_tool
+    has_cmd = lines.letter > 0
+    report.commands = command_counts(code[has_cmd])
+    report.ignored = command_counts(code[has_cmd & ~known])
+    if len(lines.name_lines):
+        macro = Counter()
+        for ln in lines.name_lines[:10000]:
+            text = f.text(int(ln)).split(";")[0].split()
+            macro[text[0].upper() if text else "?"] += 1
+        for k, v in macro.items():
+            report.ignored[f"macro {k}"] += v
+    has_words = np.zeros(tok.n_lines, bool)
+    has_words[tok.line] = True
+    axis_only = ~has_cmd & has_words
+    axis_only[lines.name_lines] = False
+    if axis_only.any():
+        n_ax = int(axis_only.sum())
+        first = int(np.flatnonzero(axis_only)[0])
+        report.warnings.append(
+            f"{n_ax} line(s) with words but no G/M command skipped (first: line {first + 1})"
+        )
+    # names on executed commands ('G1 Xnan', 'G1 Xabc') are malformed words
+    if len(tok.name_line):
+        named = tok.name_line[known[tok.name_line]]
+        if len(named):
+            raise f.error("malformed word (letters where a number belongs)", int(named.min()))
+    # malformed numbers: fatal on the commands we execute, skipped elsewhere
+    if tok.bad.any():
+        bad_lines = tok.line[tok.bad]
+        fatal = known[bad_lines]
+        if fatal.any():
+            i = int(np.flatnonzero(tok.bad)[np.argmax(fatal)])
+            ln = int(tok.line[i])
+            text = f.text(ln)
+            start = int(tok.offset[i] - tok.line_start[ln])
+            word = text[start:].split()[0] if text[start:].split() else text[start:]
+            raise f.error(f"malformed, NaN or infinite number in {word!r}", ln)
+        report.warnings.append(
+            f"{len(np.unique(bad_lines))} line(s) of ignored commands with unreadable words "
+            f"skipped (first: line {int(bad_lines.min()) + 1})"
+        )
+
+
+def _walk_report(w: Walk, report: ReadReport) -> None:
+    report.nozzle_temperatures = w.nozzle_temperatures
+    report.plate_temperatures = w.plate_temperatures
+    report.fan_commands = w.fan_commands
+    report.fan_max = w.fan_max
+
+
+def _moves(f: _File, w: Walk, report: ReadReport, params: Parameters) -> dict[str, np.ndarray]:
+    """The walk's moves in one table, arcs as chords, coordinates checked; with each
+    move's ``length``, mm."""
+    if not w.chunks:
+        raise GcodeError(f.name, "no moves (G0/G1/G2/G3) in the file")
+    mv = {key: np.concatenate([c[key] for c in w.chunks]) for key in w.chunks[0]}
+    report.arcs = int(mv["arc"].sum())
+    if report.arcs:
+        mv = expand_arcs(mv, f.lines, params.arc_tolerance / MM, f.name, f.buf, f.tok)
+    end = mv["end"]
+    if np.abs(end).max() > MAX_COORDINATE_MM:
+        i = int(np.argmax(np.abs(end).max(axis=1) > MAX_COORDINATE_MM))
+        raise f.error(
+            f"coordinate beyond {MAX_COORDINATE_MM:g} mm: wrong units?", int(mv["line"][i])
+        )
+    mv["seg"] = end - mv["start"]
+    mv["length"] = np.linalg.norm(mv["seg"], axis=1)
+    return mv
+
+
+def _volume(
+    f: _File, de: np.ndarray, extruding: np.ndarray, report: ReadReport, params: Parameters
+) -> np.ndarray:
+    """Extruded volume of each move, mm^3 (E is filament length, or volume in UltiGCode)."""
+    if report.volumetric:
+        report.filament_diameter_source = "E is volume (UltiGCode)"
+        return np.where(extruding, de, 0.0)
+    if params.filament_diameter is not None:
+        d = params.filament_diameter / MM
+        report.filament_diameter_source = "parameter"
+    elif "filament_diameter" in f.settings:
+        d = float(f.settings["filament_diameter"].split(",")[0])
+        report.filament_diameter_source = "file settings"
+    else:
+        d = params.default_filament_diameter / MM
+        report.filament_diameter_source = "default (not in file)"
+        report.warnings.append(f"filament diameter not found in the file; using {d:g} mm")
+    report.filament_diameter = d
+    return np.where(extruding, de * math.pi * (d / 2) ** 2, 0.0)
+
+
+def _timing(
+    f: _File,
+    mv: dict[str, np.ndarray],
+    w: Walk,
+    extruding: np.ndarray,
+    report: ReadReport,
+    params: Parameters,
+    acceleration_time: bool,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Feed rate (mm/s) and duration (s, dwells included) of each move."""
+    feed, length = mv["feed"], mv["length"]
+    if np.isnan(feed).any():
+        n_missing = int(np.isnan(feed).sum())
+        report.warnings.append(
+            f"{n_missing} move(s) before any F word: timed at extruder_speed "
+            f"{params.extruder_speed * 1e3:g} mm/s"
+        )
+        feed = np.where(np.isnan(feed), params.extruder_speed / MM, feed)
+    feed = np.maximum(feed, 1e-6)
+    t_feed = length / feed
+    if acceleration_time or params.timing == "acceleration":
+        accel = np.where(extruding, w.accel["print"], w.accel["travel"])
+        t_acc = trapezoid_times(mv["seg"], length, feed, accel, w.jerk)
+    else:
+        t_acc = np.full(len(length), np.nan)
+    # dwells: zero-length pauses inserted before the move that follows them
+    dwell_time = np.zeros(len(length))
+    if w.dwell:
+        dl = np.array([d[0] for d in w.dwell])
+        ds = np.array([d[1] for d in w.dwell])
+        at = np.minimum(np.searchsorted(mv["line"], dl), len(length) - 1)
+        np.add.at(dwell_time, at, ds)
+    report.time_feedrate = float(t_feed.sum() + dwell_time.sum())
+    report.time_acceleration = float(t_acc.sum() + dwell_time.sum())
+    report.header_time = header_time(f.settings)
+    return feed, (t_acc if params.timing == "acceleration" else t_feed) + dwell_time
+
+
+def _toolpath(
+    f: _File,
+    mv: dict[str, np.ndarray],
+    w: Walk,
+    extruding: np.ndarray,
+    volume_mm3: np.ndarray,
+    feed: np.ndarray,
+    duration: np.ndarray,
+    report: ReadReport,
+) -> Toolpath:
+    """Layers, temperatures, fan and features per move; one continuous polyline."""
+    start, end = mv["start"], mv["end"]
+    layer, layer_height, spiral, sequential = layers_of(
+        end[:, 2], start[:, 2], extruding, mv["length"], f.settings
+    )
+    report.spiral, report.sequential = spiral, sequential
+    nozzle = _events_to_moves(w.nozzle_events, mv["line"], np.nan)
+    fan = _events_to_moves(w.fan_events, mv["line"], 0.0)
+    feature_names, feature = _features(f.buf, f.tok, mv["line"])
+    report.moves = len(mv["length"])
+    report.extrusion_moves = int(extruding.sum())
+    cols = [np.concatenate([start[extruding, i], end[extruding, i]]) for i in range(3)]
+    report.extents_mm = np.array([[c.min() for c in cols], [c.max() for c in cols]])
+    _check_cut_off(report, f.code, mv["line"], extruding, f.tok.n_lines)
+    # where a move does not start at the last end (G28 homing) a zero-time travel joins them
+    jump = np.flatnonzero(np.any(start[1:] != end[:-1], axis=1)) + 1
+    if len(jump):
+
+        def join(values, fill):
+            return np.insert(values, jump, fill, axis=0)
+
+        end = join(end, start[jump])
+        duration = join(duration, 0.0)
+        feed = join(feed, feed[jump])
+        volume_mm3 = join(volume_mm3, 0.0)
+        layer = join(layer, 0)
+        nozzle = join(nozzle, np.nan)
+        fan = join(fan, fan[jump])
+        feature = join(feature, -1)
+    metadata = {
+        "flavor": report.flavor,
+        "filament_diameter_mm": report.filament_diameter,
+        "header_time_s": report.header_time if report.header_time is not None else -1.0,
+        "time_feedrate_s": report.time_feedrate,
+        "time_acceleration_s": report.time_acceleration,
+        "plate_temperature_K": w.plate_print if w.plate_print == w.plate_print else -1.0,
+        "fan_max": report.fan_max,
+    }
+    return Toolpath(
+        vertices=np.concatenate([start[:1], end]) * MM,
+        time=np.concatenate([[0.0], np.cumsum(duration)]),
+        feed_rate=feed * MM,
+        volume=volume_mm3 * MM**3,
+        layer=layer,
+        layer_height=layer_height * MM,
+        deposition_temperature=nozzle,
+        feature=feature,
+        feature_names=feature_names,
+        source=Path(f.name).name if f.name != "<stream>" else f.name,
+        warnings=tuple(report.warnings),
+        metadata=metadata,
+        fan=fan,
+    )
+
+
+def _settings(buf: bytes) -> dict[str, str]:
+    """Slicer settings and header lines the reader uses (comments)."""
+    found: dict[str, str] = {}
+    patterns = {
+        "flavor": rb";\s*FLAVOR:\s*([A-Za-z0-9_-]+)",
+        "filament_diameter": (
+            rb"(?:filament_diameter|material_diameter|fiber_dia_mm)\s*[=:]\s*([0-9.]+)"
+        ),
+        "prusa_time": rb"; estimated printing time \(normal mode\) = ([^\r\n]+)",
+        "cura_time": rb";TIME:([0-9.]+)",
+        "kiss_time": rb"; Estimated Build Time:\s*([0-9.]+) minutes",
+        "layer_height": rb"(?:^|\n);?\s*layer_height\s*=\s*([0-9.]+)",
+    }
+    # settings live in the header (Cura, Bambu, KISSlicer) or at the end (PrusaSlicer)
+    span = 2 << 20
+    text = buf if len(buf) <= 2 * span else buf[:span] + b"\n" + buf[-span:]
+    for key, pat in patterns.items():
+        m = re.search(pat, text)
+        if m:
+            found[key] = m.group(1).decode("ascii", "replace").strip()
+    return found
+
+
+def _events_to_moves(
+    events: list[tuple[int, float]], move_line: np.ndarray, initial: float
+) -> np.ndarray:
+    """Value in force at each move from (line, value) events before it."""
+    if not events:
+        return np.full(len(move_line), initial)
+    ev_line = np.array([e[0] for e in events])
+    ev_val = np.array([e[1] for e in events])
+    k = np.searchsorted(ev_line, move_line, side="right") - 1
+    return np.where(k >= 0, ev_val[np.maximum(k, 0)], initial)
+
+
+def _features(buf: bytes, tok: Tokens, move_line: np.ndarray) -> tuple[tuple[str, ...], np.ndarray]:
+    tags = [
+        (m.start(), m.group(1).decode("utf-8", "replace").strip())
+        for m in re.finditer(rb";\s*(?:TYPE|FEATURE):\s*([^\r\n]*)", buf)
+    ]
+    if not tags:
+        return (), np.full(len(move_line), -1, np.int16)
+    pos = np.array([t[0] for t in tags])
+    tag_line = np.searchsorted(tok.line_end, pos)
+    names = sorted({t[1] for t in tags})
+    codes = np.array([names.index(t[1]) for t in tags], np.int16)
+    k = np.searchsorted(tag_line, move_line, side="right") - 1
+    return tuple(names), np.where(k >= 0, codes[np.maximum(k, 0)], -1).astype(np.int16)
+
+
+def _check_cut_off(
+    report: ReadReport,
+    code: np.ndarray,
+    move_line: np.ndarray,
+    extruding: np.ndarray,
+    n_lines: int,
+) -> None:
+    """Warn when the file ends during printing (no end code after the last extrusion)."""
+    last_ext = int(move_line[np.flatnonzero(extruding)[-1]])
+    after = code[last_ext + 1 :]
+    moves_after = np.isin(after, MOVE_CODES[:2]).sum()  # G0, G1
+    if not np.isin(after, END_CODES).any() and moves_after == 0:
+        report.warnings.append(
+            f"the file ends right after an extrusion (line {last_ext + 1} of {n_lines}): "
+            "print cut off mid-way?"
+        )
