@@ -13,8 +13,9 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from ._version import __version__
+from .config import parse_assignment
 from .errors import GcodeDemError
-from .parameters import Parameters, parse_assignment
+from .parameters import Parameters
 
 EXIT_USAGE = 2
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import re
 
 import pytest
 
@@ -117,3 +118,33 @@ def test_default_steps():
     p = gd.Parameters(method="euler+trbdf2")
     model = gd.build_model(gd.paper_dataset(1, p), p)
     assert model.time_step == pytest.approx(model.network.stability_limit(493.0) / 40)
+
+
+def test_every_field_declares_its_check_and_each_check_refuses_the_wrong_kind():
+    from gcode_dem.parameters import Check
+
+    for f in dataclasses.fields(gd.Parameters):
+        assert isinstance(f.metadata["check"], Check), f.name
+        kind = f.metadata["check"].kind
+        wrong = {"choice": "nonsense", "flag": 1, "number": "1.0", "integer": 1.5}[kind]
+        with pytest.raises(gd.ParameterError) as info:
+            gd.Parameters(**{f.name: wrong})
+        assert info.value.name == f.name
+
+
+@pytest.mark.parametrize(
+    ("name", "value", "message"),
+    [
+        ("emissivity", -0.1, "must lie in [0, 1]"),
+        ("contact_tolerance", 0.41, "must lie in [0, 0.41)"),
+        ("contact_area_fraction", 0.0, "must lie in (0, 1]"),
+        ("output_complevel", 10, "must lie in [0, 9]"),
+        ("cooldown", -1.0, "must not be negative, got -1.0 s"),
+        ("hot_rings", 0, "must be positive"),
+        ("density", float("inf"), "must be finite"),
+        ("track_bonds", None, "must not be empty"),
+    ],
+)
+def test_ranges_are_checked_at_their_ends(name, value, message):
+    with pytest.raises(gd.ParameterError, match=re.escape(message)):
+        gd.Parameters(**{name: value})
