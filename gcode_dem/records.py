@@ -146,6 +146,84 @@ class ElementRecord:
             self.tracking_tg = False
 
 
+class FollowedRows:
+    """Storage of the followed contacts: their state compact in rows ``0 .. k-1`` of
+    arrays with room to grow (``k`` None while the state lives in the owner's full arrays),
+    and the CSR rows of their interface temperatures, ``(first, w), (second, 1 - w)``."""
+
+    def __init__(self, names: tuple[str, ...], pair_elements: np.ndarray, pair_weights: np.ndarray):
+        self.names = names
+        self.pair_elements, self.pair_weights = pair_elements, pair_weights
+        self.k: int | None = None
+        self.arr: dict[str, np.ndarray] = {}
+        self.capacity = 0
+        self._p_indices = np.zeros(0, np.int64)
+        self._p_data = np.zeros(0)
+        self._p_indptr = np.zeros(1, np.int64)
+
+    def flush(self, owner: object) -> bool:
+        """Write the compact state back into ``owner``'s full arrays (attributes of the
+        same names); returns whether there was any."""
+        if self.k is None:
+            return False
+        k, idx = self.k, self.arr["idx"][: self.k]
+        for name in self.names:
+            getattr(owner, name)[idx] = self.arr[name][:k]
+        self.k = None
+        return True
+
+    def reset(self, ids: np.ndarray, state: dict[str, np.ndarray]) -> None:
+        """Rows for contacts ``ids`` alone, with ``state``."""
+        self.arr = {}
+        self._allocate(max(2 * len(ids), 1024))
+        self._put_rows(0, ids, state)
+        self.k = len(ids)
+
+    def append(self, ids: np.ndarray, state: dict[str, np.ndarray]) -> None:
+        """Contacts ``ids`` with ``state`` after the last row."""
+        k = self.k or 0
+        if k + len(ids) > self.capacity:
+            self._allocate(max(2 * (k + len(ids)), 1024))
+        self._put_rows(k, ids, state)
+        self.k = k + len(ids)
+
+    def interface(self, after: np.ndarray) -> np.ndarray:
+        """Interface temperatures of the rows from element temperatures ``after``."""
+        k = self.k or 0
+        out = np.zeros(k)
+        _csr_matvec(k, len(after), self._p_indptr, self._p_indices, self._p_data, after, out)
+        return out
+
+    def _allocate(self, capacity: int) -> None:
+        """Arrays of ``capacity`` rows, keeping the first ``k`` (if any)."""
+        k = self.k or 0
+        old, old_indices, old_data = self.arr, self._p_indices, self._p_data
+        dtypes = {"idx": np.int64, "_above": bool}
+        self.arr = {
+            name: np.zeros(capacity, dtypes.get(name, float)) for name in ("idx", *self.names)
+        }
+        self._p_indices = np.zeros(2 * capacity, np.int64)
+        self._p_data = np.zeros(2 * capacity)
+        self._p_indptr = np.arange(0, 2 * capacity + 1, 2, dtype=np.int64)
+        if old and k:
+            for name, values in old.items():
+                self.arr[name][:k] = values[:k]
+            self._p_indices[: 2 * k] = old_indices[: 2 * k]
+            self._p_data[: 2 * k] = old_data[: 2 * k]
+        self.capacity = capacity
+
+    def _put_rows(self, at: int, ids: np.ndarray, state: dict[str, np.ndarray]) -> None:
+        k = len(ids)
+        rows = slice(at, at + k)
+        a = self.arr
+        a["idx"][rows] = ids
+        for name in self.names:
+            a[name][rows] = state[name]
+        p = slice(2 * at, 2 * (at + k))
+        self._p_indices[p] = self.pair_elements[ids].ravel()
+        self._p_data[p] = self.pair_weights[ids].ravel()
+
+
 class ContactRecord:
     """What every contact goes through, at the stepper's full step resolution.
 
@@ -187,8 +265,8 @@ class ContactRecord:
         self._setup(max(n, n_elements or 0), m)
 
     def _setup(self, n: int, m: int) -> None:
-        self._pair_elements = np.stack([self.first, self.second], axis=1)
-        self._pair_weights = np.stack([self.weight, 1.0 - self.weight], axis=1)
+        pair_elements = np.stack([self.first, self.second], axis=1)
+        pair_weights = np.stack([self.weight, 1.0 - self.weight], axis=1)
         self.formed_time = np.full(m, np.nan)
         self.peak = np.full(m, np.nan)
         self.time_above = np.zeros(m)
@@ -209,10 +287,8 @@ class ContactRecord:
         order = np.argsort(ends, kind="stable")
         self._of_element = ids[order]
         self._element_ptr = np.searchsorted(ends[order], np.arange(n + 1), side="left")
-        # the followed contacts, compact, in arrays with room to grow: rows 0.._k-1
-        self._k: int | None = None
-        self._arr: dict[str, np.ndarray] = {}
-        self._cap = self._h0 = 0  # capacity; rows from _h0 on may still be healing
+        self._rows = FollowedRows(self._STATE, pair_elements, pair_weights)
+        self._h0 = 0  # rows from _h0 on may still be healing
         self._dirty = True
         self._activations = 0
 
@@ -222,49 +298,8 @@ class ContactRecord:
 
     def _flush(self) -> None:
         """Compact state back into the full arrays."""
-        if self._k is not None:
-            k, idx = self._k, self._arr["idx"][: self._k]
-            for name in self._STATE:
-                getattr(self, name)[idx] = self._arr[name][:k]
-            self._k = None
+        if self._rows.flush(self):
             self._dirty = True
-
-    def _allocate(self, capacity: int) -> None:
-        """Compact arrays of ``capacity`` rows, keeping the first ``_k`` (if any)."""
-        k = self._k or 0
-        old = self._arr
-        dtypes = {"idx": np.int64, "_above": bool}
-        self._arr = {
-            name: np.zeros(capacity, dtypes.get(name, float)) for name in ("idx", *self._STATE)
-        }
-        self._p_indices = np.zeros(2 * capacity, np.int64)
-        self._p_data = np.zeros(2 * capacity)
-        self._p_indptr = np.arange(0, 2 * capacity + 1, 2, dtype=np.int64)
-        if old and k:
-            for name, values in old.items():
-                self._arr[name][:k] = values[:k]
-            self._p_indices[: 2 * k] = self._p_indices_old[: 2 * k]
-            self._p_data[: 2 * k] = self._p_data_old[: 2 * k]
-        self._cap = capacity
-
-    def _put_rows(self, at: int, ids: np.ndarray, state: dict[str, np.ndarray]) -> None:
-        """Write contacts ``ids`` with ``state`` into compact rows ``at``..."""
-        k = len(ids)
-        rows = slice(at, at + k)
-        a = self._arr
-        a["idx"][rows] = ids
-        for name in self._STATE:
-            a[name][rows] = state[name]
-        # the rows of the interface product: (first, w), (second, 1 - w)
-        p = slice(2 * at, 2 * (at + k))
-        self._p_indices[p] = self._pair_elements[ids].ravel()
-        self._p_data[p] = self._pair_weights[ids].ravel()
-
-    def _grow(self, extra: int) -> None:
-        k = self._k or 0
-        if k + extra > self._cap:
-            self._p_indices_old, self._p_data_old = self._p_indices, self._p_data
-            self._allocate(max(2 * (k + extra), 1024))
 
     def _rebuild(self, temperature: np.ndarray) -> None:
         """New followed set: drop contacts now cold at both ends and the interface."""
@@ -285,10 +320,7 @@ class ContactRecord:
         healing = self.integral[idx] < 1.0
         idx = idx[np.argsort(healing, kind="stable")]
         self._h0 = len(idx) - int(healing.sum())
-        self._arr = {}
-        self._allocate(max(2 * len(idx), 1024))
-        self._put_rows(0, idx, {name: getattr(self, name)[idx] for name in self._STATE})
-        self._k = len(idx)
+        self._rows.reset(idx, {name: getattr(self, name)[idx] for name in self._STATE})
         self._dirty = False
 
     def activate(self, new: slice, temperature: np.ndarray, time: float) -> None:
@@ -314,15 +346,13 @@ class ContactRecord:
         self.ever_above[ids] |= above
         self._followed[ids] = True
         self._activations += 1
-        if self._dirty or self._k is None or self._activations % PRUNE_EVERY == 0:
+        if self._dirty or self._rows.k is None or self._activations % PRUNE_EVERY == 0:
             for name, values in state.items():
                 getattr(self, name)[ids] = values
             self._dirty = True
             return
         # append to the compact set (finished contacts are dropped every PRUNE_EVERY)
-        self._grow(len(ids))
-        self._put_rows(self._k, ids, state)
-        self._k += len(ids)
+        self._rows.append(ids, state)
 
     def any_above(self) -> bool:
         self._flush()
@@ -359,13 +389,12 @@ class ContactRecord:
                 self._followed[back] = True
         if self._dirty:
             self._rebuild(after)
-        k = self._k
+        k = self._rows.k
         if not k:
             return
-        a = self._arr
+        a = self._rows.arr
         t_b = a["_tif"][:k]
-        t_a = np.zeros(k)
-        _csr_matvec(k, len(after), self._p_indptr, self._p_indices, self._p_data, after, t_a)
+        t_a = self._rows.interface(after)
         peak, time_above = a["peak"][:k], a["time_above"][:k]
         np.fmax(peak, t_a, out=peak)
         was = a["_above"][:k]
