@@ -129,9 +129,10 @@ def read_gcode_report(
     extruding = (mv["de"] > 0) & (mv["length"] > 0)
     if not extruding.any():
         raise GcodeError(f.name, "no extrusion: no move adds material (net positive E with motion)")
-    volume_mm3 = _volume(f, mv["de"], extruding, report, params)
-    feed, duration = _timing(f, mv, w, extruding, report, params, acceleration_time)
-    return _toolpath(f, mv, w, extruding, volume_mm3, feed, duration, report), report
+    mv["extruding"] = extruding
+    mv["volume_mm3"] = _volume(f, mv["de"], extruding, report, params)
+    mv["feed"], mv["duration"] = _timing(f, mv, w, report, params, acceleration_time)
+    return _toolpath(f, mv, w, report), report
 
 
 def _open(source: str | Path | BinaryIO | TextIO) -> _File:
@@ -242,13 +243,12 @@ def _timing(
     f: _File,
     mv: dict[str, np.ndarray],
     w: Walk,
-    extruding: np.ndarray,
     report: ReadReport,
     params: Parameters,
     acceleration_time: bool,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Feed rate (mm/s) and duration (s, dwells included) of each move."""
-    feed, length = mv["feed"], mv["length"]
+    feed, length, extruding = mv["feed"], mv["length"], mv["extruding"]
     if np.isnan(feed).any():
         n_missing = int(np.isnan(feed).sum())
         report.warnings.append(
@@ -276,18 +276,10 @@ def _timing(
     return feed, (t_acc if params.timing == "acceleration" else t_feed) + dwell_time
 
 
-def _toolpath(
-    f: _File,
-    mv: dict[str, np.ndarray],
-    w: Walk,
-    extruding: np.ndarray,
-    volume_mm3: np.ndarray,
-    feed: np.ndarray,
-    duration: np.ndarray,
-    report: ReadReport,
-) -> Toolpath:
+def _toolpath(f: _File, mv: dict[str, np.ndarray], w: Walk, report: ReadReport) -> Toolpath:
     """Layers, temperatures, fan and features per move; one continuous polyline."""
-    start, end = mv["start"], mv["end"]
+    start, end, extruding = mv["start"], mv["end"], mv["extruding"]
+    volume_mm3, feed, duration = mv["volume_mm3"], mv["feed"], mv["duration"]
     layer, layer_height, spiral, sequential = layers_of(
         end[:, 2], start[:, 2], extruding, mv["length"], f.settings
     )

@@ -124,15 +124,23 @@ class _ExplicitRun:
             else np.full(m + 1, p.plate_temperature)
         )  # at the start and end of every step
         c_air = st.air(na)
-        op = Operator(self.add_k, na, st.w, st.diag[:na], c_air * t_amb, st.gp[:na], c_air, t_amb)
+        rad = problem.network.face_radiation[:na] * st.n_open[:na] if self.use_radiation else None
+        op = Operator(
+            self.add_k,
+            na,
+            st.w,
+            st.diag[:na],
+            c_air * t_amb,
+            st.gp[:na],
+            c_air,
+            t_amb,
+            radiation=rad,
+        )
         record = self.observers.record
         if self.heun:
             lost, gained, _ = heun_steps(op, st.T, tp, offsets, float(t_k), record, not cooling)
         else:
-            rad = None
-            if self.use_radiation:
-                rad = problem.network.face_radiation[:na] * st.n_open[:na]
-            lost, gained = euler_steps(op, st.T, tp, t_k, dt, rad, record, not cooling)
+            lost, gained = euler_steps(op, st.T, tp, t_k, dt, record, not cooling)
         st.lost_air += lost
         st.from_plate += gained
 

@@ -49,6 +49,7 @@ class Operator:
     t_amb: float
     lin: np.ndarray | None = None
     quad: np.ndarray | None = None
+    radiation: np.ndarray | None = None  # W/K^4 of the first n elements (Euler only)
 
 
 def heun_steps(
@@ -319,19 +320,18 @@ def euler_steps(
     plate: np.ndarray,
     t_ref: float,
     dt: float,
-    radiation: np.ndarray | None,
     record: ElementRecord | None,
     printing: bool,
 ) -> tuple[float, float]:
     """Forward-Euler steps of ``op`` on ``T`` (in place), ``len(plate) - 1`` of them, each
     ``dt`` long (the paper's eq. 9); ``plate`` at the start of every step.
 
-    ``radiation`` (W/K^4 per element, or None) adds grey-body exchange with the air.
+    ``op.radiation`` (W/K^4 per element, or None) adds grey-body exchange with the air.
     Returns the energy lost to air and gained from the plate, J, with the very fluxes of
     the steps.
     """
     n, add_k, t_amb, air, gp, diag = op.n, op.add_k, op.t_amb, op.air, op.gp, op.diag
-    fixed = op.fixed
+    fixed, radiation = op.fixed, op.radiation
     dtw = dt * op.w[:n]
     Tv = T[:n]
     qv, tv = np.empty(n), np.empty(n)

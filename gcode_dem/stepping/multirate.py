@@ -332,25 +332,22 @@ class _Multirate:
         self,
         t0: float,
         h: float,
-        na: int,
         slow: np.ndarray,
         solve: Callable,
         flux0: np.ndarray,
-        fast_mid: np.ndarray | None = None,
-        fast_end: np.ndarray | None = None,
+        fast: tuple[np.ndarray, np.ndarray] | None = None,
         guess: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """One TR-BDF2 step of the slow rows of the first ``na`` elements.
+        """One TR-BDF2 step of the slow rows of the first ``na = len(slow)`` elements.
 
-        The fast rows (``~slow``) take the given temperatures at ``t0 + gamma h`` and
+        The fast rows (``~slow``) take the temperatures ``fast`` at ``t0 + gamma h`` and
         ``t0 + h``. Returns the temperatures at those two times (fast rows meaningless)
         and books the slow rows' exchange with air and plate.
         """
-        g = TRBDF2_GAMMA * h
-        fast = ~slow
+        g, na = TRBDF2_GAMMA * h, len(slow)
         extra = None
-        if fast_mid is not None and fast_end is not None:
-            extra = (self.k_product(na, fast_mid, fast), self.k_product(na, fast_end, fast))
+        if fast is not None:
+            extra = (self.k_product(na, fast[0], ~slow), self.k_product(na, fast[1], ~slow))
         system = ImplicitSystem(
             self.capacity[:na],
             self.st.hA[:na] * self.st.n_open[:na],
@@ -374,7 +371,7 @@ class _Multirate:
         slow = np.ones(na, bool)
         solve = self.cg_solver(na, slow)
         before = self.st.T[:na].copy()
-        _, x_end = self.slow_step(t0, h, na, slow, solve, self.flux(na, t0))
+        _, x_end = self.slow_step(t0, h, slow, solve, self.flux(na, t0))
         self.st.T[:na] = x_end
         if self.record is not None:
             self.record.step(t0, h, before, x_end, printing=t0 < self.schedule.print_end)
@@ -417,7 +414,7 @@ class _Multirate:
             self.st.lost_air, self.st.from_plate = energy0
             run = fs.run(t0, t1, rate, curvature, sub if final else None, frame_times)
             x_mid, x_end = guess = self.slow_step(
-                t0, h, na0, slow, solver, flux0, *fs.slow_view(run, h, na0), guess
+                t0, h, slow, solver, flux0, fs.slow_view(run, h, na0), guess
             )
             if not final:
                 rate, curvature = quadratic_through(at_t0, x_mid, x_end, h)
