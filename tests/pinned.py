@@ -12,7 +12,7 @@ import numpy as np
 import gcode_dem as gd
 
 HERE = Path(__file__).parent
-SAMPLES = HERE.parent / "samples"
+SAMPLES = HERE.parent / "samples"  # (run as a script too: not from conftest)
 PINNED = HERE / "data" / "pinned.npz"
 #: Elements whose every frame is stored (spread over the deposition order).
 COLUMNS = 48

@@ -6,14 +6,12 @@ at a fine step, at every saved frame, and still close the energy balance.
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
+from conftest import SAMPLES
 
 import gcode_dem as gd
 
-SAMPLES = Path(__file__).resolve().parents[1] / "samples"
 REFERENCE = gd.Parameters(method="euler", time_step=5e-4)
 BOUND_K = 0.5
 

@@ -47,43 +47,70 @@ def test_single_element_relaxes_exponentially():
     assert ds.attrs["energy_balance_relative_error"] < 1e-9
 
 
-def test_single_element_first_order_convergence():
-    steps = np.array([4e-3, 2e-3, 1e-3, 5e-4])
-    errors = []
-    for dt in steps:
-        model = single_element_model(dt=float(dt), cooldown=0.2)
-        ds = gd.run_model(model)
-        errors.append(
-            np.max(np.abs(ds.temperature.values[:, 0] - exact_single(model, ds.time.values)))
-        )
-    order = np.polyfit(np.log(steps), np.log(errors), 1)[0]
-    assert order == pytest.approx(1.0, abs=0.1), (steps, errors)
+def fitted_order(steps, errors) -> float:
+    """Slope of log(error) against log(step): the observed order of convergence."""
+    return float(np.polyfit(np.log(steps), np.log(errors), 1)[0])
 
 
-def test_implicit_cooldown_is_second_order_and_conservative():
-    # after the single deposition the run is all cooldown: explicit for 3 s, then TR-BDF2
-    # steps. A nearly insulating plate makes the element cool slowly (tau about 4 s) so
-    # that the implicit steps carry the error.
-    errors, spacing = [], np.array([1.0, 0.5, 0.25])
-    for h in spacing:  # the longest implicit step; frames in between are interpolated
-        model = single_element_model(
-            dt=1e-4,  # the explicit first 3 s stay far below the implicit steps' error
-            cooldown=30.0,
-            method="euler+trbdf2",
-            cooldown_max_step=float(h),
-            output_interval_cooling=0.125,
-            plate_conductivity=0.01,
-        )
-        ds = gd.run_model(model)
-        late = ds.time.values > 3.5
-        exact = exact_single(model, ds.time.values[late])
-        errors.append(np.max(np.abs(ds.temperature.values[late, 0] - exact)))
-        assert ds.attrs["energy_balance_relative_error"] < 1e-10
-    order = np.polyfit(np.log(spacing), np.log(errors), 1)[0]
-    assert order == pytest.approx(2.0, abs=0.35), errors  # second order, unlike Euler
+def explicit_error(method: str, dt: float) -> tuple[float, float]:
+    """Worst error of a 0.2 s run (all explicit: the implicit steps start after 3 s) at
+    step ``dt`` against the exact exponential, and its energy balance error."""
+    model = single_element_model(dt=dt, cooldown=0.2, method=method)
+    ds = gd.run_model(model)
+    error = np.max(np.abs(ds.temperature.values[:, 0] - exact_single(model, ds.time.values)))
+    return float(error), ds.attrs["energy_balance_relative_error"]
+
+
+def implicit_cooldown_error(h: float) -> tuple[float, float]:
+    """After the single deposition the run is all cooldown: explicit for 3 s, then TR-BDF2
+    steps of at most ``h``. A nearly insulating plate makes the element cool slowly (tau
+    about 4 s) so that the implicit steps carry the error; frames in between are
+    interpolated."""
+    model = single_element_model(
+        dt=1e-4,  # the explicit first 3 s stay far below the implicit steps' error
+        cooldown=30.0,
+        method="euler+trbdf2",
+        cooldown_max_step=h,
+        output_interval_cooling=0.125,
+        plate_conductivity=0.01,
+    )
+    ds = gd.run_model(model)
+    late = ds.time.values > 3.5
+    exact = exact_single(model, ds.time.values[late])
+    error = np.max(np.abs(ds.temperature.values[late, 0] - exact))
+    return float(error), ds.attrs["energy_balance_relative_error"]
+
+
+#: (name, error of a run at a step, steps, order, tolerance on the order, energy bound)
+CONVERGENCE = [
+    ("euler", lambda h: explicit_error("euler", h), [4e-3, 2e-3, 1e-3, 5e-4], 1.0, 0.1, 1e-9),
+    (
+        "heun",
+        lambda h: explicit_error("heun+trbdf2", h),
+        [8e-3, 4e-3, 2e-3, 1e-3],
+        2.0,
+        0.15,
+        1e-12,
+    ),
+    ("trbdf2 cooldown", implicit_cooldown_error, [1.0, 0.5, 0.25], 2.0, 0.35, 1e-10),
+]
+
+
+@pytest.mark.parametrize(
+    ("run", "steps", "order", "tolerance", "energy"),
+    [pytest.param(*case[1:], id=case[0]) for case in CONVERGENCE],
+)
+def test_convergence_order_on_a_single_element(run, steps, order, tolerance, energy):
+    results = [run(float(h)) for h in steps]
+    errors = [e for e, _ in results]
+    assert fitted_order(steps, errors) == pytest.approx(order, abs=tolerance), errors
+    assert max(b for _, b in results) < energy
+
+
+def test_implicit_cooldown_error_at_long_steps():
     # K, at steps of up to 1 s on a 4 s time constant (0.057 K; 0.049 K when frames every
     # second also cut the steps, before frames were interpolated)
-    assert errors[0] < 0.06
+    assert implicit_cooldown_error(1.0)[0] < 0.06
 
 
 def test_radiation_cools_faster_and_balances_energy():
@@ -246,17 +273,3 @@ def test_conjugate_gradients_path_matches_the_direct_solver(monkeypatch):
         iterative.temperature.values, direct.temperature.values, atol=1e-6, equal_nan=True
     )
     assert iterative.attrs["energy_balance_relative_error"] < 1e-8
-
-
-def test_heun_steps_are_second_order():
-    steps = np.array([8e-3, 4e-3, 2e-3, 1e-3])
-    errors = []
-    for dt in steps:  # a 0.2 s run is all explicit: the implicit steps start after 3 s
-        model = single_element_model(dt=float(dt), cooldown=0.2, method="heun+trbdf2")
-        ds = gd.run_model(model)
-        errors.append(
-            np.max(np.abs(ds.temperature.values[:, 0] - exact_single(model, ds.time.values)))
-        )
-        assert ds.attrs["energy_balance_relative_error"] < 1e-12
-    order = np.polyfit(np.log(steps), np.log(errors), 1)[0]
-    assert order == pytest.approx(2.0, abs=0.15), errors

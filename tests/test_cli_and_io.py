@@ -8,18 +8,12 @@ import sys
 import numpy as np
 import pytest
 import xarray as xr
+from conftest import run_cli, run_entry_point
 
 import gcode_dem as gd
 from gcode_dem import cli
 
 SMALL = ["rectangle", "--layers", "2", "--rows", "3", "--columns", "2"]
-
-
-def run_cli(*args):
-    """Run the installed entry point in a fresh interpreter."""
-    return subprocess.run(
-        [sys.executable, "-m", "gcode_dem", *args], capture_output=True, text=True, timeout=120
-    )
 
 
 def test_round_trip_is_exact(tmp_path):
@@ -145,8 +139,8 @@ def test_cli_dataset_and_config(tmp_path, capsys):
         assert ds.attrs["convection_coefficient"] == 5.0
 
 
-def test_version():
-    res = run_cli("--version")
+def test_version_from_the_installed_entry_point():
+    res = run_entry_point("--version")
     assert res.returncode == 0 and res.stdout.strip() == f"gcode-dem {gd.__version__}"
 
 
@@ -223,7 +217,7 @@ def test_numerics_do_not_import_xarray_or_cli():
         "assert 'xarray' not in sys.modules and 'matplotlib' not in sys.modules;"
         "assert 'gcode_dem.cli' not in sys.modules"
     )
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)  # fresh
     assert res.returncode == 0, res.stderr
 
 

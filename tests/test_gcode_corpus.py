@@ -2,23 +2,18 @@
 
 from __future__ import annotations
 
-import os
 import re
-from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import CORPUS
+from conftest import CORPUS_FILES as FILES
 from reference_reader import expected_elements
 
 import gcode_dem as gd
 from gcode_dem.elements import place_elements
 from gcode_dem.gcode import read_gcode_report
 
-# the corpus lies beside the clone (../shared/gcode), as on every machine here
-CORPUS = Path(
-    os.environ.get("GCODE_DEM_CORPUS", Path(__file__).resolve().parents[2] / "shared" / "gcode")
-)
-FILES = sorted(CORPUS.glob("*.gcode")) if CORPUS.is_dir() else []
 pytestmark = pytest.mark.skipif(not FILES, reason="../shared/gcode not present")
 
 
@@ -31,7 +26,6 @@ def readme_levels() -> dict[str, int]:
 
 
 LEVELS = readme_levels() if FILES else {}
-TIMES: dict[str, tuple[float, float, float | None]] = {}
 
 
 def test_readme_lists_every_file():
@@ -56,25 +50,12 @@ def test_corpus_file(path):
     assert np.all(el.position[:, 2] > 0) and np.all(el.position[:, 2] < hi[2])
     assert np.all(np.diff(el.deposition_time) >= 0)
     assert np.all(el.volume > 0)
-    # print time by feed rate and the slicer's estimate, side by side
-    TIMES[path.name] = (report.time_feedrate, report.time_acceleration, report.header_time)
+    # print time by feed rate and with acceleration against the slicer's estimate
+    # (bench/print_times.py prints them side by side)
     if report.header_time:
         assert 0.6 < report.time_feedrate / report.header_time < 1.3
         assert 0.6 < report.time_acceleration / report.header_time < 1.3
         assert report.time_acceleration >= report.time_feedrate
-
-
-def test_print_times_table(capsys):
-    """Prints the feed-rate and acceleration times beside the slicer's estimates."""
-    rows = []
-    for path in FILES:
-        _, r = read_gcode_report(path)
-        rows.append((path.name, r.time_feedrate, r.time_acceleration, r.header_time))
-    with capsys.disabled():
-        print("\nfile | feed rate (s) | acceleration (s) | slicer estimate (s)")
-        for name, f, a, h in rows:
-            print(f"{name[:60]} | {f:.0f} | {a:.0f} | {h if h is None else round(h)}")
-    assert len(rows) == len(FILES)
 
 
 def test_rectangle_gcode_reads_back_identically(tmp_path):

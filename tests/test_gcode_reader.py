@@ -4,12 +4,10 @@ from __future__ import annotations
 
 import io
 import math
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import BAMBU_FAN, PRUSA_BOX, run_cli
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -17,7 +15,6 @@ import gcode_dem as gd
 from gcode_dem.elements import place_elements
 from gcode_dem.gcode import read_gcode_report
 
-SAMPLES = Path(__file__).resolve().parents[1] / "samples"
 AREA = math.pi * (1.75 / 2) ** 2  # mm^2 of 1.75 mm filament
 END = "M104 S0\nM84\n"
 
@@ -271,11 +268,7 @@ def test_cli_bad_gcode_one_line_exit_2(tmp_path, content, needle):
     if content is not None:
         path.write_bytes(content)
     out = tmp_path / "out.nc"
-    res = subprocess.run(
-        [sys.executable, "-m", "gcode_dem", "simulate", str(path), "-o", str(out)],
-        capture_output=True,
-        text=True,
-    )
+    res = run_cli("simulate", path, "-o", out)
     assert res.returncode == 2, res.stderr
     assert needle in res.stderr and str(path) in res.stderr
     assert "Traceback" not in res.stderr and len(res.stderr.strip().splitlines()) == 1
@@ -283,10 +276,8 @@ def test_cli_bad_gcode_one_line_exit_2(tmp_path, content, needle):
 
 
 def test_cli_simulate_and_inspect_samples(tmp_path):
-    sample = SAMPLES / "prusa_box4x10x2.4_lh0.4_abs_rect100.gcode"
-    res = subprocess.run(
-        [sys.executable, "-m", "gcode_dem", "inspect", str(sample)], capture_output=True, text=True
-    )
+    sample = PRUSA_BOX
+    res = run_cli("inspect", sample)
     assert res.returncode == 0, res.stderr
     for needle in (
         "layers: 6",
@@ -299,21 +290,7 @@ def test_cli_simulate_and_inspect_samples(tmp_path):
     ):
         assert needle in res.stdout, needle
     out = tmp_path / "box.nc"
-    res = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "gcode_dem",
-            "simulate",
-            str(sample),
-            "-o",
-            str(out),
-            "--cooldown",
-            "20",
-        ],
-        capture_output=True,
-        text=True,
-    )
+    res = run_cli("simulate", sample, "-o", out, "--cooldown", "20")
     assert res.returncode == 0, res.stderr
     assert "elements on 6 layers" in res.stdout and "ignored commands: M84 x1" in res.stdout
     with gd.open_result(out) as ds:
@@ -324,7 +301,7 @@ def test_cli_simulate_and_inspect_samples(tmp_path):
 
 
 def test_simulate_accepts_paths_streams_and_toolpaths():
-    sample = SAMPLES / "bambustudio1.9.7_printsim_square_ring_plate_1.gcode"
+    sample = BAMBU_FAN
     p = gd.Parameters(cooldown=1.0)
     a = gd.simulate(sample, p)
     b = gd.simulate(str(sample), p)

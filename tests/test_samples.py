@@ -3,14 +3,12 @@
 from __future__ import annotations
 
 import re
-from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import ROOT
 
 import gcode_dem as gd
-
-ROOT = Path(__file__).resolve().parents[1]
 
 # (min, max) K at the six instants with the default parameters (method "heun+trbdf2"); a
 # change here is a change of the model's results and must be explained in the commit that
