@@ -1,4 +1,5 @@
-"""The pipeline: toolpath -> elements -> contacts -> network -> stepper -> Dataset."""
+"""The pipeline: toolpath -> elements -> contacts -> network -> stepping -> Dataset
+(orchestration only: the schema of the result is :mod:`gcode_dem.dataset`'s)."""
 
 from __future__ import annotations
 

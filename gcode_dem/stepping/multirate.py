@@ -25,7 +25,7 @@ Frames inside a macro step show F as stepped and S on its quadratic. Cost: F is 
 hundred to a few thousand elements whatever the size of the part, and S takes a few dozen
 sparse products per macro step, so the work grows linearly with the number of elements
 times the simulated time. After the print, once F is empty, the whole part takes the
-implicit cooldown of :mod:`gcode_dem.cooldown`. Why each choice, and what was tried and
+implicit cooldown of :mod:`gcode_dem.stepping.cooldown`. Why each choice, and what was tried and
 dropped, with the accuracy against the paper's stepper at a fine step: docs/performance.md.
 """
 
