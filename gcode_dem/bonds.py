@@ -15,7 +15,9 @@ resolution:
   Pitchumani 2002): ``D = min(1, (integral of dt / t_rep(T))^(1/4))`` over the time above
   ``T_b``, ``t_rep`` following a WLF or an Arrhenius law (:func:`reptation_time`).
 
-Defaults for PLA and their sources: docs/model.md.
+This module holds the physics (:func:`reptation_time`, :class:`HealingRate`) and the
+summary of a result (:func:`bond_summary`); what each contact goes through is followed by
+:class:`gcode_dem.records.ContactRecord`. Defaults for PLA and their sources: docs/model.md.
 """
 
 from __future__ import annotations
