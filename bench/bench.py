@@ -45,14 +45,14 @@ def one(dataset: int, repeats: int, track_bonds: bool = True) -> dict:
     }
 
 
-def reader(n_lines: int, repeats: int) -> dict:
-    from prusa_like import write
+def reader(n_lines: int, repeats: int, stateful: bool = False) -> dict:
+    from prusa_like import write, write_stateful
 
     from gcode_dem import read_gcode
 
     with tempfile.TemporaryDirectory() as tmp:
         path = f"{tmp}/prusa_like.gcode"
-        write(path, n_lines)
+        (write_stateful if stateful else write)(path, n_lines)
         with open(path, "rb") as fh:
             lines = fh.read().count(b"\n")
         walls = []
@@ -131,6 +131,7 @@ def main() -> int:
     ap.add_argument("--one", type=int, help=argparse.SUPPRESS)
     ap.add_argument("--no-bonds", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--reader", type=int, help=argparse.SUPPRESS)
+    ap.add_argument("--stateful", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--reader-lines", type=int, default=1_000_000)
     ap.add_argument("--accuracy", help=argparse.SUPPRESS)
     ap.add_argument("--scaling", help=argparse.SUPPRESS)
@@ -152,7 +153,7 @@ def main() -> int:
         print(json.dumps(one(args.one, args.repeats, not args.no_bonds)))
         return 0
     if args.reader:
-        print(json.dumps(reader(args.reader, args.repeats)))
+        print(json.dumps(reader(args.reader, args.repeats, args.stateful)))
         return 0
     print("paper datasets, default method, print + cooldown")
     print(
@@ -199,23 +200,22 @@ def main() -> int:
         f"(worst +{worst_overhead:.0%})"
     )
 
-    print(
-        f"\nG-code reader, generated PrusaSlicer-like file of {args.reader_lines:,} lines "
-        f"(median of {args.repeats}, fresh process)"
-    )
-    cmd = [sys.executable, __file__, "--reader", str(args.reader_lines)]
-    out = subprocess.run(
-        [*cmd, "--repeats", str(args.repeats)], capture_output=True, text=True, check=True
-    )
-    r = json.loads(out.stdout)
-    rate = r["lines"] / r["wall_median_s"]
-    print(
-        f"{r['lines']:,} lines, {r['moves']:,} moves: median {r['wall_median_s']:.2f} s "
-        f"(min {r['wall_min_s']:.2f} s) = {rate:,.0f} lines/s "
-        f"(best {r['lines'] / r['wall_min_s']:,.0f}); peak RSS {r['peak_rss_mib']:.0f} MiB"
-    )
     floor = 500_000
-    print(f"target: at least {floor:,} lines/s -> {'met' if rate >= floor else 'NOT met'}")
+    for stateful, what in (
+        (False, "PrusaSlicer-like"),
+        (True, "stateful (arc, retract, M106 every 20 rows)"),
+    ):
+        cmd = [sys.executable, __file__, "--reader", str(args.reader_lines)]
+        cmd += ["--repeats", str(args.repeats)] + (["--stateful"] if stateful else [])
+        r = json.loads(subprocess.run(cmd, capture_output=True, text=True, check=True).stdout)
+        rate = r["lines"] / r["wall_median_s"]
+        print(
+            f"\nG-code reader, generated {what} file (median of {args.repeats}, fresh process)\n"
+            f"{r['lines']:,} lines, {r['moves']:,} moves: median {r['wall_median_s']:.2f} s "
+            f"(min {r['wall_min_s']:.2f} s) = {rate:,.0f} lines/s "
+            f"(best {r['lines'] / r['wall_min_s']:,.0f}); peak RSS {r['peak_rss_mib']:.0f} MiB"
+        )
+        print(f"target: at least {floor:,} lines/s -> {'met' if rate >= floor else 'NOT met'}")
     if args.quick:
         return 0
 

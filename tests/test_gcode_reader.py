@@ -401,3 +401,40 @@ def test_a_level_a_sliver_above_another_rests_on_the_plate():
     assert np.allclose(bottoms[el.layer <= 2], 0.0)  # both on the plate
     model = gd.build_model(tp)
     assert model.contacts.plate[el.layer <= 2].all()
+
+
+@settings(max_examples=40, deadline=None)
+@given(moves, st.booleans(), st.booleans(), st.lists(st.integers(0, 255), min_size=1))
+def test_state_lines_between_moves_change_no_geometry(ms, relative_e, relative_xyz, fans):
+    """Temperatures, fan, dwells and tool changes between moves are events by line: the
+    moves (in absolute or relative coordinates) are the same with or without them."""
+    head = ["G21", "G91" if relative_xyz else "G90", "M83" if relative_e else "M82", "G92 E0"]
+    head += ["M140 S60", "G1 Z0.2 F3000"]
+    body, e, pos = [], 0.0, np.zeros(2)
+    for ext, x, y, de, f in ms:
+        xy = np.array([x, y]) - pos if relative_xyz else np.array([x, y])
+        pos = np.array([x, y])
+        e += de
+        words = f"G1 X{xy[0]:.4f} Y{xy[1]:.4f} F{f}"
+        body.append(words + (f" E{de if relative_e else round(e, 5)}" if ext else ""))
+    noisy = []
+    for k, line in enumerate(body):
+        noisy.append(line)
+        fan = fans[k % len(fans)]
+        noisy += [f"M106 S{fan}", "M104 S210", "G4 P0", "T0", "M140 S65"][: 1 + k % 5]
+    plain, extra = "\n".join(head + body) + "\n" + END, "\n".join(head + noisy) + "\n" + END
+    try:
+        a, _ = read(plain)
+    except gd.GcodeError:
+        with pytest.raises(gd.GcodeError):
+            read(extra)
+        return
+    b, _ = read(extra)
+    assert np.array_equal(a.vertices, b.vertices)
+    assert np.array_equal(a.volume, b.volume) and np.array_equal(a.time, b.time)
+    # the bed in force at the first extrusion: 65 C if an M140 S65 came before it
+    pts = np.array([[0.0, 0.0]] + [[x, y] for _, x, y, _, _ in ms])
+    moved = np.linalg.norm(np.diff(pts, axis=0), axis=1) > 0
+    k0 = int(np.flatnonzero(np.array([m[0] and m[3] > 0 for m in ms]) & moved)[0])
+    hot = any(k % 5 == 4 for k in range(k0))
+    assert b.metadata["plate_temperature_K"] == pytest.approx(338.15 if hot else 333.15)

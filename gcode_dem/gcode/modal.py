@@ -14,7 +14,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..parameters import Parameters
-from .codes import AXES, MOVE_CODES, STATE_COMMANDS, Lines, line_codes
+from .codes import AXES, MOVE_CODES, STATE_COMMANDS, Lines, code_of, line_codes
+
+#: The commands that change how coordinates are read (units, absolute or relative, offsets,
+#: homing): the moves on either side of one are computed apart.
+POSITIONAL = ("G20", "G21", "G28", "G90", "G91", "G92", "M82", "M83")
 
 
 @dataclass
@@ -49,8 +53,8 @@ class Walk:
     fan_max: float = 0.0
     accel: dict[str, float] = field(default_factory=dict)  # mm/s^2, "print" and "travel"
     jerk: float = 0.0  # mm/s
+    plate_events: list[tuple[int, float]] = field(default_factory=list)
     first_extrusion_line: int | None = None
-    plate_print: float = float("nan")  # K, in force at the first extrusion
 
     def __post_init__(self) -> None:
         a = self.params.acceleration * 1e3
@@ -64,32 +68,45 @@ class Walk:
             ext = chunk["de"] > 0
             if ext.any():
                 self.first_extrusion_line = int(chunk["line"][np.argmax(ext)])
-                self.plate_print = self.st.plate
+
+    @property
+    def plate_print(self) -> float:
+        """The bed temperature in force at the first extrusion, K (NaN if none was set)."""
+        before = [v for line, v in self.plate_events if line < (self.first_extrusion_line or 0)]
+        return before[-1] if before else float("nan")
 
 
 def walk(lines: Lines, params: Parameters) -> Walk:
-    """Walk every state line of ``lines`` in order, the moves between them at once."""
+    """Walk every state line of ``lines`` in order, the moves between them at once.
+
+    Only the commands that move the coordinate frame (:data:`POSITIONAL`) cut the moves
+    into segments: temperatures, fan, dwells and accelerations are events by line, so a
+    file that switches its fan every few rows is still read in long vectorised runs.
+    """
     code = line_codes(lines.letter, lines.number)
     is_tool = lines.letter == ord("T")
-    # (tool changes cut the moves too: a chunk's relative moves are one running sum)
     events = np.flatnonzero(np.isin(code, np.array(list(STATE_COMMANDS))) | is_tool)
+    cuts = np.isin(code[events], np.array([code_of(c) for c in POSITIONAL]))
     move_lines = np.flatnonzero(np.isin(code, MOVE_CODES))
-    bounds = np.searchsorted(move_lines, events)
+    bounds = np.searchsorted(move_lines, events[cuts])
     w = Walk(params)
-    prev = 0
-    for ev, b in zip(np.append(events, -1), np.append(bounds, len(move_lines)), strict=True):
-        if b > prev:
-            w.moves(move_lines[prev:b], lines)
-            prev = b
-        if ev < 0:
-            break
+    prev, k_cut = 0, 0
+    for ev, cut in zip(events.tolist(), cuts.tolist(), strict=True):
+        if cut:
+            b = int(bounds[k_cut])
+            k_cut += 1
+            if b > prev:
+                w.moves(move_lines[prev:b], lines)
+                prev = b
         if is_tool[ev]:
             continue
         handler = HANDLERS.get(STATE_COMMANDS[int(code[ev])])
         if handler is not None:
             words = {ch: lines.words[ch][ev] for ch in AXES}
             present = {ch: lines.present[ch][ev] for ch in "XYZE"}
-            handler(w, words, present, int(ev))
+            handler(w, words, present, ev)
+    if len(move_lines) > prev:
+        w.moves(move_lines[prev:], lines)
     return w
 
 
@@ -157,6 +174,7 @@ def _nozzle(w: Walk, words: dict, present: dict, line: int) -> None:  # M104, M1
 def _bed(w: Walk, words: dict, present: dict, line: int) -> None:  # M140, M190
     if not math.isnan(words["S"]):
         w.st.plate = words["S"] + 273.15
+        w.plate_events.append((line, w.st.plate))
         w.plate_temperatures.append(words["S"])
 
 
