@@ -135,6 +135,7 @@ class _ExplicitRun:
             c_air,
             t_amb,
             radiation=rad,
+            csr=self.add_k.arrays if st.compiled else None,
         )
         record = self.observers.record
         if self.heun:
