@@ -213,8 +213,10 @@ class Parameters:
     multirate_min_elements: int = param(20_000, "1", Check("integer", low=0.0, low_open=True))
     """With ``method = "auto"``: parts of this many elements or more use ``"multirate"``
     (below it the explicit method is as fast, docs/performance.md)."""
-    multirate_step: float = param(0.5, "s", POSITIVE)
-    """With ``method = "multirate"``: the implicit step of the slow elements while printing, s."""
+    multirate_step: float = param(0.35, "s", POSITIVE)
+    """With ``method = "multirate"``: the implicit step of the slow elements while printing,
+    s (0.5 s was 0.64-0.77 K off the fine reference on a 24,500-element block, 0.35 s is
+    0.34 K for 5 % more time: docs/performance.md)."""
     hot_window: float = param(4.0, "s", POSITIVE)
     """With ``method = "multirate"``: elements deposited this recently take fine explicit
     steps, s."""

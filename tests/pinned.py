@@ -1,6 +1,8 @@
-"""Results pinned before the stepping/reader restructuring (issue 9): the cases and how a
-result is reduced to what is stored. ``python tests/pinned.py`` rewrites tests/data/pinned.npz
-(only when a change of the numbers is intended)."""
+"""Pinned results of every stepping method and path: the cases and how a result is reduced
+to what is stored. ``python tests/pinned.py`` rewrites tests/data/pinned.npz, only in a commit
+that changes the numbers on purpose and says why (pinned first before the restructuring of
+issue 9, which left them bitwise equal; re-pinned for the multirate cases when the macro step
+went from 0.5 s to 0.35 s)."""
 
 from __future__ import annotations
 

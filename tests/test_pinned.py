@@ -1,5 +1,6 @@
-"""Results are those pinned before the restructuring of issue 9, to 1e-12 K at every frame
-(and the element and contact records to 1e-12 s), for every stepping method and path."""
+"""Results are the pinned ones (tests/pinned.py), to 1e-12 K at every frame (and the element
+and contact records to 1e-12 s), for every stepping method and path: a change of the numbers
+is a deliberate one."""
 
 from __future__ import annotations
 

@@ -475,7 +475,9 @@ class _Multirate:
             first_recent = int(np.searchsorted(self.dep_time, t - p.hot_window, side="left"))
             t1 = t + macro
             if t1 + 0.5 * macro >= next_hard:
-                t1 = next_hard
+                # never longer than a macro step: the last two before a hard time share it
+                remaining = next_hard - t
+                t1 = next_hard if remaining <= macro + eps else t + 0.5 * remaining
             n_next = int(np.searchsorted(self.dep_time, t1 - eps, side="left"))
             at_t = st.T.copy()
             if n_next > first_recent:
