@@ -140,7 +140,9 @@ def _parameters(args: argparse.Namespace) -> Parameters:
 
 
 def _cmd_rectangle(args: argparse.Namespace) -> int:
-    from .simulation import build_model, run_model
+    import numpy as np
+
+    from .simulation import build_model, run_to_file
     from .toolpath import paper_dataset, rectangle, write_gcode
 
     params = _parameters(args)
@@ -158,22 +160,22 @@ def _cmd_rectangle(args: argparse.Namespace) -> int:
     if args.gcode:
         write_gcode(toolpath, args.gcode, params)
     model = build_model(toolpath, params)
-    ds = run_model(model, output=args.output)
+    result = run_to_file(model, args.output)  # (the summary needs no xarray)
     wall = time.perf_counter() - start
-    at_end = ds.temperature.sel(time=ds.attrs["print_end_time"])
+    a, at_end = result.attrs, result.print_end_frame
     print(
-        f"{label}: {ds.sizes['element']} elements, {float(ds.time[-1]):.1f} s simulated "
-        f"({ds.attrs['n_steps']} steps), wall {wall:.2f} s "
-        f"(stepping {ds.attrs['stepping_wall_time']:.2f} s), at print end "
-        f"{float(at_end.min()):.1f}-{float(at_end.max()):.1f} K, "
-        f"energy balance error {ds.attrs['energy_balance_relative_error']:.1e} -> {args.output}"
+        f"{label}: {len(model.elements)} elements, {a['end_time']:.1f} s simulated "
+        f"({a['n_steps']} steps), wall {wall:.2f} s "
+        f"(stepping {a['stepping_wall_time']:.2f} s), at print end "
+        f"{np.nanmin(at_end):.1f}-{np.nanmax(at_end):.1f} K, "
+        f"energy balance error {a['energy_balance_relative_error']:.1e} -> {args.output}"
     )
     return 0
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from .gcode import read_gcode_report
-    from .simulation import build_model, run_model
+    from .simulation import build_model, run_to_file
 
     params = _parameters(args)
     start = time.perf_counter()
@@ -199,7 +201,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             bar.update(round(t, 1) - bar.n)
 
     try:
-        ds = run_model(model, progress, output=args.output)
+        a = run_to_file(model, args.output, progress).attrs
     finally:
         if bar is not None:
             bar.close()
@@ -213,10 +215,10 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     for w in report.warnings:
         print(f"warning: {w}")
     print(
-        f"{ds.sizes['element']} elements on {toolpath.n_layers} layers, print time "
-        f"{float(ds.attrs['print_end_time']):.1f} s, simulated {float(ds.time[-1]):.1f} s "
-        f"({ds.attrs['n_steps']} steps of <= {model.time_step * 1e3:.2f} ms), wall {wall:.2f} s, "
-        f"energy balance error {ds.attrs['energy_balance_relative_error']:.1e} -> {args.output}"
+        f"{len(model.elements)} elements on {toolpath.n_layers} layers, print time "
+        f"{a['print_end_time']:.1f} s, simulated {a['end_time']:.1f} s "
+        f"({a['n_steps']} steps of <= {model.time_step * 1e3:.2f} ms), wall {wall:.2f} s, "
+        f"energy balance error {a['energy_balance_relative_error']:.1e} -> {args.output}"
     )
     return 0
 

@@ -195,16 +195,62 @@ def run_model(
     """
     from . import dataset as schema
 
+    if output is not None:
+        return schema.open_result(run_to_file(model, output, progress).path)
+    sink = schema.MemorySink()
+    attrs, element_vars, contact_vars = _step(model, sink, progress)
     coords = schema.element_coords(model)
+    return schema.build_dataset(sink, coords, attrs, element_vars, contact_vars)
+
+
+@dataclass(frozen=True)
+class FileResult:
+    """A result written to NetCDF, without opening it (no xarray): its path, global
+    attributes, and the frame at the print's end (K, NaN before deposition)."""
+
+    path: Path
+    attrs: dict
+    print_end_frame: np.ndarray
+
+
+class _Watch:
+    """A frame sink that passes frames on and keeps the one at ``time``."""
+
+    def __init__(self, sink, time: float):  # noqa: ANN001 - any FrameSink
+        self.sink, self.time, self.frame = sink, time, np.empty(0)
+
+    def write(self, time: float, temperature: np.ndarray, plate_temperature: float) -> None:
+        if abs(time - self.time) <= 1e-9:
+            self.frame = np.array(temperature)
+        self.sink.write(time, temperature, plate_temperature)
+
+
+def run_to_file(
+    model: Model, output: str | Path, progress: Callable[[float], None] | None = None
+) -> FileResult:
+    """Step a built model, streaming its result to the NetCDF file ``output``."""
+    from . import dataset as schema
+
     p = model.params
-    sink: schema.MemorySink | schema.NetCDFSink
-    if output is None:
-        sink = schema.MemorySink()
-    else:
-        sink = schema.NetCDFSink(
-            output, coords, float32=p.output_float32, complevel=p.output_complevel
-        )
-    c = model.contacts
+    sink = schema.NetCDFSink(
+        output, schema.element_coords(model), float32=p.output_float32, complevel=p.output_complevel
+    )
+    watch = _Watch(sink, model.schedule.print_end)
+    try:
+        attrs, element_vars, contact_vars = _step(model, watch, progress)
+    except BaseException as exc:
+        sink.abort(exc)
+        raise
+    path = sink.finish(element_vars, attrs, contact_vars)
+    return FileResult(path, attrs, watch.frame)
+
+
+def _step(model: Model, sink, progress):  # noqa: ANN001, ANN202
+    """Run the stepper with the records; returns the result's attributes, per-element and
+    per-contact variables."""
+    from . import dataset as schema
+
+    p, c = model.params, model.contacts
     bonds = (
         ContactRecord(
             c.first, c.second, model.network.interface_weight, p, n_elements=len(model.elements)
@@ -216,16 +262,7 @@ def run_model(
         len(model.elements), p.glass_transition_temperature, REHEAT_TOLERANCE, bonds
     )
     start = _time.perf_counter()
-    try:
-        energy, steps = run(model.problem, Observers(sink, record, progress))
-    except BaseException as exc:
-        if isinstance(sink, schema.NetCDFSink):
-            sink.abort(exc)
-        raise
+    energy, steps = run(model.problem, Observers(sink, record, progress))
     wall = _time.perf_counter() - start
     attrs = schema.result_attrs(model, energy, steps, wall)
-    element_vars = schema.element_vars(model, record)
-    contact_vars = schema.contact_vars(model, bonds)
-    if isinstance(sink, schema.NetCDFSink):
-        return schema.open_result(sink.finish(element_vars, attrs, contact_vars))
-    return schema.build_dataset(sink, coords, attrs, element_vars, contact_vars)
+    return attrs, schema.element_vars(model, record), schema.contact_vars(model, bonds)

@@ -290,3 +290,21 @@ def test_open_result_is_lazy(tmp_path):
     assert not isinstance(ds.temperature.variable._data, np.ndarray)  # nothing read yet
     assert float(ds.temperature.isel(time=-1).max()) > 298.0
     ds.close()
+
+
+def test_simulating_to_a_file_from_the_cli_imports_no_xarray(tmp_path):
+    """The CLI's summary comes from the run itself: a run to NetCDF needs no xarray (its
+    import is a third of a small run's process time)."""
+    out = tmp_path / "r.nc"
+    code = (
+        "import sys; from gcode_dem import cli;"
+        f"code = cli.main(['rectangle', '--layers', '2', '--rows', '3', '--columns', '2', "
+        f"'-o', {str(out)!r}, '--cooldown', '5']);"
+        "assert code == 0 and 'xarray' not in sys.modules, sorted(m for m in sys.modules "
+        "if m.startswith('xarray'))[:3]"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    assert "12 elements" in res.stdout
+    with gd.open_result(out) as ds:  # and the file is a complete result
+        assert ds.sizes["element"] == 12 and ds.attrs["energy_balance_relative_error"] < 1e-9
