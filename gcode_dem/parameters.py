@@ -203,13 +203,6 @@ class Parameters:
     growing steps; ``"multirate"``, Heun's steps for the newest elements only and TR-BDF2
     steps for the rest; ``"euler+trbdf2"``, as ``"heun+trbdf2"`` with forward Euler at a
     finer step; ``"euler"``, forward Euler throughout (the paper's, the reference)."""
-    kernels: str = param("auto", "1", Check("choice", choices=("auto", "numpy", "numba")))
-    """Heun's steps and the records' updates: ``"numba"`` compiled (fused in one loop),
-    ``"numpy"`` array operations, ``"auto"`` compiled from ``numba_min_elements`` on when
-    numba is installed (docs/performance.md)."""
-    numba_min_elements: int = param(10_000, "1", Check("integer", low=0.0))
-    """With ``kernels = "auto"``: parts of this many elements or more step compiled (below,
-    loading numba costs more than it saves)."""
     multirate_min_elements: int = param(20_000, "1", Check("integer", low=0.0, low_open=True))
     """With ``method = "auto"``: parts of this many elements or more use ``"multirate"``
     (below it the explicit method is as fast, docs/performance.md)."""

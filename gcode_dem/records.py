@@ -135,17 +135,6 @@ class ElementRecord:
         prev[:] = now
         return up
 
-    def arrays(self) -> tuple[np.ndarray, ...]:
-        """The per-element state a compiled step updates in place: time above Tg, last
-        crossing below, reheat peak, above Tg now, running minimum."""
-        return (
-            self.time_above_tg,
-            self.last_below_tg,
-            self.reheat_peak,
-            self._above,
-            self._running_min,
-        )
-
     def maybe_stop(self, temperature: np.ndarray, plate: float, ambient: float) -> None:
         """Stop following Tg once nothing is, or can again get, above it."""
         if (
@@ -197,10 +186,6 @@ class FollowedRows:
             self._allocate(max(2 * (k + len(ids)), 1024))
         self._put_rows(k, ids, state)
         self.k = k + len(ids)
-
-    def csr(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The rows' interface weights as CSR (indptr, indices, data)."""
-        return self._p_indptr, self._p_indices, self._p_data
 
     def interface(self, after: np.ndarray) -> np.ndarray:
         """Interface temperatures of the rows from element temperatures ``after``."""
@@ -437,40 +422,6 @@ class ContactRecord:
             rate_prev[:] = r
         was[:] = now
         t_b[:] = t_a
-
-    def arrays(self) -> tuple:
-        """What a compiled step reads and updates in place, in the order of
-        :func:`gcode_dem.stepping.compiled.heun_block`'s ``con``: the threshold, contacts by
-        element, formation times, followed flags, the elements seen above the threshold,
-        whether the followed set must be rebuilt first, the followed rows and their
-        interface CSR, their count, the first row still healing, last falls below and
-        ever-above flags, and the healing rate's constants."""
-        rows, rate = self._rows, self.rate
-        k = rows.k or 0
-        names = ("idx", "peak", "time_above", "integral", "_above", "_rate_prev", "_tif")
-        empty = {"idx": np.zeros(0, np.int64), "_above": np.zeros(0, bool)}
-        arr = tuple(rows.arr[n] if rows.arr else empty.get(n, np.zeros(0)) for n in names)
-        model = 1 if rate.model == "arrhenius" else 0
-        return (
-            float(self.threshold),
-            (self._element_ptr, self._of_element),
-            self.formed_time,
-            self._followed,
-            self._hot_elements,
-            bool(self._dirty or rows.k is None),
-            arr,
-            rows.csr(),
-            k,
-            int(self._h0),
-            (self.last_below, self.ever_above),
-            (
-                model,
-                float(rate.a),
-                float(rate.b),
-                float(getattr(rate, "shift", 0.0)),
-                float(rate.lowest),
-            ),
-        )
 
     # ------------------------------------------------------------------ subsets
     def take(self, elements: np.ndarray, n_local: int) -> ContactRecord:

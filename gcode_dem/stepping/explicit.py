@@ -135,7 +135,6 @@ class _ExplicitRun:
             c_air,
             t_amb,
             radiation=rad,
-            csr=self.add_k.arrays if st.compiled else None,
         )
         record = self.observers.record
         if self.heun:

@@ -50,8 +50,6 @@ class Operator:
     lin: np.ndarray | None = None
     quad: np.ndarray | None = None
     radiation: np.ndarray | None = None  # W/K^4 of the first n elements (Euler only)
-    #: ``K`` as CSR arrays (indptr, indices, data): given, Heun's steps run compiled
-    csr: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
 
 def heun_steps(
@@ -77,10 +75,7 @@ def heun_steps(
         fluxes of the steps; and the sum of ``T + T*`` over the steps, shape (n,) (``dt / 2``
         times it is each element's temperature integrated over the steps).
     """
-    if op.csr is not None:
-        sums = _heun_compiled(op, T, plate, offsets, t_ref, record, printing)
-        return (*_heun_energy(op, plate, offsets, sums), sums)
-    n, add_k, lin, quad = op.n, op.add_k, op.lin, op.quad
+    n, add_k, t_amb, lin, quad, air = op.n, op.add_k, op.t_amb, op.lin, op.quad, op.air
     m = len(offsets) - 1
     dt = float(offsets[1] - offsets[0])
     Tv, wv, dv, gv = T[:n], op.w[:n], op.diag[:n], op.gp[:n]
@@ -114,84 +109,11 @@ def heun_steps(
         sums += trial
         if record is not None:
             record.step(t_ref + offsets[i], dt, before, Tv, printing=printing)
-    return (*_heun_energy(op, plate, offsets, sums), sums)
-
-
-def _heun_energy(
-    op: Operator, plate: np.ndarray, offsets: np.ndarray, sums: np.ndarray
-) -> tuple[float, float]:
-    """Energy lost to air and gained from the plate over Heun's steps, J, from the sums of
-    ``T + T*`` (the very fluxes of the steps)."""
-    n, m, air, gv, t_amb = op.n, len(offsets) - 1, op.air, op.gp[: op.n], op.t_amb
-    dt = float(offsets[1] - offsets[0])
     lost = 0.5 * dt * (float(air[:n] @ sums) - 2 * m * t_amb * float(air[:n].sum()))
     gained = (
         0.5 * dt * (float(gv.sum()) * float(plate[:-1].sum() + plate[1:].sum()) - float(gv @ sums))
     )
-    return lost, gained
-
-
-_NONE = {
-    "f": np.zeros(0),
-    "b": np.zeros(0, bool),
-    "i": np.zeros(0, np.int64),
-}
-
-
-def _no_contacts() -> tuple:
-    f, b, i = _NONE["f"], _NONE["b"], _NONE["i"]
-    rows = (i, f, f, f, b, f, f)
-    return (False, False, 0.0, (i, i), f, b, b, False, rows, (i, i, f), 0, 0, (f, b))
-
-
-def _heun_compiled(
-    op: Operator,
-    T: np.ndarray,
-    plate: np.ndarray,
-    offsets: np.ndarray,
-    t_ref: float,
-    record: ElementRecord | None,
-    printing: bool,
-) -> np.ndarray:
-    """:func:`heun_steps` by :func:`gcode_dem.stepping.compiled.heun_block`; returns the
-    sums of ``T + T*``. A step whose contact update needs the followed set changed is
-    finished here by :meth:`ContactRecord.step`."""
-    from . import compiled
-
-    n, m = op.n, len(offsets) - 1
-    dt = float(offsets[1] - offsets[0])
-    has_poly = op.lin is not None and op.quad is not None
-    lin = op.lin if has_poly else _NONE["f"]
-    quad = op.quad if has_poly else _NONE["f"]
-    indptr, indices, data = op.csr
-    opt = (indptr, indices, data, n, op.w, op.diag, op.fixed, op.gp, lin, quad, has_poly)
-    buffers = (tuple(np.empty(n) for _ in range(7)),)
-    sums = np.zeros(n)
-    risen, n_risen = np.empty(n, np.int64), np.zeros(1, np.int64)
-    plate = np.asarray(plate, float)
-    contacts = record.contacts if record is not None else None
-    first = 0
-    while first < m:
-        if record is None:
-            el = (_NONE["f"], _NONE["f"], _NONE["f"], _NONE["b"], _NONE["f"])
-            rec = (False, el, 0.0, 0.0, False, printing, risen, n_risen)
-        else:
-            rec = (True, record.arrays(), float(record.tg), float(record.tolerance),
-                   bool(record.tracking_tg), bool(printing), risen, n_risen)  # fmt: skip
-        if contacts is None:
-            con = (*_no_contacts(), (0, 0.0, 0.0, 0.0, 0.0))
-        else:
-            con = (True, bool(contacts.threshold == record.tg), *contacts.arrays())
-        done = compiled.heun_block(
-            first, m, dt, t_ref, offsets, plate, T, opt, sums, buffers, rec, con
-        )
-        if done >= 0:
-            break
-        step = -done - 1
-        before = buffers[0][2]
-        contacts.step(t_ref + offsets[step], dt, before, T[:n], risen[: n_risen[0]].copy())
-        first = step + 1
-    return sums
+    return lost, gained, sums
 
 
 @dataclass(frozen=True, eq=False)
@@ -273,8 +195,7 @@ def _increment(
 
 
 def product_adder(A: sp.csr_array) -> Callable[[np.ndarray, np.ndarray], None]:
-    """``f(x, out)`` doing ``out += (A @ x)[:len(out)]`` without allocating (its CSR arrays
-    are ``f.arrays``, for the compiled kernels).
+    """``f(x, out)`` doing ``out += (A @ x)[:len(out)]`` without allocating.
 
     Uses scipy's own CSR kernel directly when it is there: the public ``A @ x`` spends
     more time in dispatch than in arithmetic at the paper's sizes (measured: 9 us of
@@ -301,7 +222,6 @@ def product_adder(A: sp.csr_array) -> Callable[[np.ndarray, np.ndarray], None]:
         rows = len(out)
         kernel(rows, n_col, indptr[: rows + 1] if rows < n_row else indptr, indices, data, x, out)
 
-    add.arrays = (indptr, indices, data)  # type: ignore[attr-defined]  # for compiled kernels
     return add
 
 
@@ -437,20 +357,3 @@ def euler_steps(
         if record is not None:
             record.step(t_ref + s * dt, dt, Tv - qv, Tv, printing=printing)
     return lost, gained
-
-
-def use_compiled(params, n: int) -> bool:  # noqa: ANN001 - gcode_dem.parameters.Parameters
-    """Whether Heun's steps run compiled (numba) for a part of ``n`` elements:
-    ``params.kernels`` "numba" always, "numpy" never, "auto" from ``numba_min_elements``
-    on when numba is installed (below, its import costs more than it saves)."""
-    import importlib.util
-
-    if params.kernels == "numpy":
-        return False
-    if params.kernels == "numba":
-        if importlib.util.find_spec("numba") is None:
-            from ..errors import ParameterError
-
-            raise ParameterError("kernels", "numba is not installed (pip install numba)")
-        return True
-    return n >= params.numba_min_elements and importlib.util.find_spec("numba") is not None

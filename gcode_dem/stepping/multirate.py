@@ -215,8 +215,7 @@ class _FastSet:
                 else plate_temperature(t0 + offsets, o.schedule.print_end, o.params)
             )
             fixed = air_f[:L] * o.t_amb + b0[:L]
-            csr = self.add_ff.arrays if o.st.compiled else None
-            op = Operator(self.add_ff, L, wf, diag_f, fixed, gp_f, air_f, o.t_amb, b1, b2, csr=csr)
+            op = Operator(self.add_ff, L, wf, diag_f, fixed, gp_f, air_f, o.t_amb, b1, b2)
             lost, gained, sums = heun_steps(op, tf, plate, offsets, t0, sub, printing)
             o.st.lost_air += lost
             o.st.from_plate += gained

@@ -14,7 +14,6 @@ import numpy as np
 
 from ..network import Network
 from .events import EnergyBalance, convection_at
-from .kernels import use_compiled
 from .problem import Problem
 
 
@@ -92,7 +91,6 @@ class State:
         self.na = 0
         self.deposited = self.lost_air = self.from_plate = 0.0
         self.steps = 0
-        self.compiled = use_compiled(problem.params, n)  # Heun's steps by numba
         self._deposition = Deposition(net)
 
     def deposit(self, b: int) -> np.ndarray:
