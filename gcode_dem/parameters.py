@@ -206,10 +206,15 @@ class Parameters:
     multirate_min_elements: int = param(20_000, "1", Check("integer", low=0.0, low_open=True))
     """With ``method = "auto"``: parts of this many elements or more use ``"multirate"``
     (below it the explicit method is as fast, docs/performance.md)."""
-    multirate_step: float = param(0.35, "s", POSITIVE)
+    multirate_step: float = param(0.25, "s", POSITIVE)
     """With ``method = "multirate"``: the implicit step of the slow elements while printing,
-    s (0.5 s was 0.64-0.77 K off the fine reference on a 24,500-element block, 0.35 s is
-    0.34 K for 5 % more time: docs/performance.md)."""
+    s (with one coupling pass, 0.25 s is 0.30 K off the fine reference on a 24,500-element
+    block and 12 % faster than two passes at 0.35 s; 0.5 s with two passes was 0.77 K off:
+    docs/performance.md)."""
+    multirate_passes: int = param(1, "1", Check("integer", low=1.0, high=2.0))
+    """With ``method = "multirate"``: coupling passes of the fast and slow sets per macro
+    step (1: the fast set sees the slow one along the last step's trajectory continued;
+    2: then again along the slow set's first solution)."""
     hot_window: float = param(4.0, "s", POSITIVE)
     """With ``method = "multirate"``: elements deposited this recently take fine explicit
     steps, s."""

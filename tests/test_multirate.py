@@ -41,10 +41,10 @@ def test_quadratic_through_the_trbdf2_values():
     assert a[0] == pytest.approx(2.0) and b[0] == pytest.approx(-5.0)
 
 
-@pytest.mark.parametrize("capacity", ["sphere", "extruded"])
-def test_multirate_conserves_energy_with_a_slow_set(capacity):
+@pytest.mark.parametrize(("capacity", "passes"), [("sphere", 1), ("extruded", 1), ("sphere", 2)])
+def test_multirate_conserves_energy_with_a_slow_set(capacity, passes):
     sizes = []
-    params = gd.Parameters(element_capacity=capacity, method="multirate")
+    params = gd.Parameters(element_capacity=capacity, method="multirate", multirate_passes=passes)
     tp = gd.rectangle(5, 16, 60, params)
     model = gd.build_model(tp, params)
     sink = MemorySink()

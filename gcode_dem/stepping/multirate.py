@@ -14,8 +14,10 @@ the size of the part. Method ``"multirate"`` cuts the print into macro steps of
 2. S takes one TR-BDF2 step (implicit: Jacobi-preconditioned conjugate gradients over the
    deposited elements, F's rows held), seeing F through values whose TR-BDF2 quadrature is
    the exact time integral of F's temperatures over each stage.
-3. Steps 1-2 run twice: first with S predicted along the secant of its last step, then
-   along the quadratic through S's first TR-BDF2 values.
+3. F sees S along S's trajectory of the last macro step continued (its quadratic through
+   the TR-BDF2 values; the secant for elements that were fast then). With
+   ``multirate_passes = 2`` steps 1-2 run twice, the second time along the quadratic
+   through S's first TR-BDF2 values.
 4. The energy F sent across the F-S contacts (against the prediction) and the energy S
    took in (by its quadrature) differ slightly; the difference goes back to the F
    elements of those contacts ("refluxing", as in adaptive mesh refinement, Berger &
@@ -264,6 +266,7 @@ class _Multirate:
         self.buf = np.zeros(n)  # input of K products: zero except what is put in
         self.prev_t: float | None = None
         self.prev_T = np.zeros(n)
+        self.prev_quad: tuple | None = None  # the last macro step's slow quadratic
 
     # ------------------------------------------------------------------ state
     def plate(self, t: float) -> float:
@@ -368,6 +371,7 @@ class _Multirate:
         """A TR-BDF2 step of every deposited element, nothing being fast: a pause of the
         print longer than the fast window (after the print the cooldown takes over)."""
         na = self.st.na
+        self.prev_quad = None  # (the next macro step does not continue this one's curve)
         slow = np.ones(na, bool)
         solve = self.cg_solver(na, slow)
         before = self.st.T[:na].copy()
@@ -378,14 +382,32 @@ class _Multirate:
         self.st.steps += 1
 
     # ------------------------------------------------------------------ fast set
+    def _prediction(self, at_t0: np.ndarray, t0: float) -> tuple[np.ndarray, np.ndarray]:
+        """Rate and curvature along which the fast set first sees the slow one: the secant
+        of the last step; with one coupling pass, the last step's quadratic continued
+        where the element was slow in it."""
+        na0 = len(at_t0)
+        if self.prev_t is None:
+            return np.zeros(na0), np.zeros(na0)
+        seen = self.prev_T[:na0] > 0  # deposited at the start of the last step
+        rate = np.where(seen, (at_t0 - self.prev_T[:na0]) / (t0 - self.prev_t), 0.0)
+        curvature = np.zeros(na0)
+        if self.params.multirate_passes == 1 and self.prev_quad is not None:
+            a, b, h, slow = self.prev_quad
+            k = len(slow)
+            rate[:k] = np.where(slow, a + 2.0 * b * h, rate[:k])
+            curvature[:k] = np.where(slow, b, 0.0)
+        return rate, curvature
+
     def macro_step(self, t0: float, t1: float, first_recent: int, n_next: int) -> None:
         """Fast set by explicit steps and slow set by TR-BDF2, coupled, then refluxing.
 
-        The coupling is iterated once: the fast set first sees the slow one along the
-        secant of its last step and the slow set is solved against that; then the fast set
-        is stepped again along the slow set's new trajectory (the quadratic through its
-        three TR-BDF2 values) and the slow set solved again against it. (One pass was up
-        to 1.8 K off at 0.5 s macro steps on the sample files; two stay within 0.3 K.)
+        The fast set sees the slow one along a predicted trajectory (:meth:`_prediction`)
+        and the slow set is solved against it; with two passes the fast set is stepped
+        again along the slow set's new trajectory (the quadratic through its three TR-BDF2
+        values) and the slow set solved again. (One pass along a secant was up to 1.8 K off
+        at 0.5 s macro steps; along the continued quadratic at 0.25 s it is within 0.3 K,
+        as two passes at 0.35 s: docs/performance.md.)
         """
         T, na0 = self.st.T, self.st.na
         h = t1 - t0
@@ -396,12 +418,7 @@ class _Multirate:
         slow[fs.index[: fs.n_old]] = False
         flux0 = self.flux(na0, t0)
         at_t0 = T[:na0].copy()
-        if self.prev_t is None:
-            rate = np.zeros(na0)
-        else:
-            seen = self.prev_T[:na0] > 0  # deposited at the start of the last step
-            rate = np.where(seen, (at_t0 - self.prev_T[:na0]) / (t0 - self.prev_t), 0.0)
-        curvature = np.zeros(na0)
+        rate, curvature = self._prediction(at_t0, t0)
         fs.record_events(t0, t1)  # deposit this step's elements (global state)
         solver = self.cg_solver(na0, slow)
         sub = self.record.take(fs.index) if self.record is not None else None
@@ -410,7 +427,8 @@ class _Multirate:
         eps = EVENT_RESOLUTION
         out = self.schedule.output_times
         frame_times = out[(out > t0 + eps) & (out < t1 - eps)]
-        for final in (False, True):
+        passes = (True,) if self.params.multirate_passes == 1 else (False, True)
+        for final in passes:
             self.st.lost_air, self.st.from_plate = energy0
             run = fs.run(t0, t1, rate, curvature, sub if final else None, frame_times)
             x_mid, x_end = guess = self.slow_step(
@@ -428,6 +446,7 @@ class _Multirate:
         tf += np.bincount(fs.fs_row, val * (taken - sent), minlength=fs.m) * fs.w_end
         # frames inside the step: the fast set as stepped, the slow set along its quadratic
         a, b = quadratic_through(at_t0, x_mid, x_end, h)
+        self.prev_quad = (a, b, h, slow)
         for tau, snapshot in zip(frame_times, run.frames, strict=True):
             s_ = tau - t0
             shown = np.full(self.n, np.nan)
