@@ -31,8 +31,10 @@ except ImportError:  # pragma: no cover - other scipy layouts
 
 #: A rise smaller than this above an element's running minimum is round-off, not reheating, K.
 REHEAT_TOLERANCE = 1e-6
-#: Finished contacts leave the followed set at every this many depositions.
+#: Finished contacts leave the followed set at every this many depositions, and at every
+#: this many write-backs of a sub-record (multirate's macro steps).
 PRUNE_EVERY = 64
+PRUNE_EVERY_PUTS = 16
 
 
 class ElementRecord:
@@ -154,6 +156,7 @@ class FollowedRows:
     def __init__(self, names: tuple[str, ...], pair_elements: np.ndarray, pair_weights: np.ndarray):
         self.names = names
         self.pair_elements, self.pair_weights = pair_elements, pair_weights
+        self.row_of = np.full(len(pair_elements), -1, np.int64)  # contact -> row, -1: none
         self.k: int | None = None
         self.arr: dict[str, np.ndarray] = {}
         self.capacity = 0
@@ -169,11 +172,36 @@ class FollowedRows:
         k, idx = self.k, self.arr["idx"][: self.k]
         for name in self.names:
             getattr(owner, name)[idx] = self.arr[name][:k]
+        self.row_of[idx] = -1
         self.k = None
         return True
 
+    def read(self, ids: np.ndarray, owner: object) -> dict[str, np.ndarray]:
+        """The current state of contacts ``ids``: from their rows where they have one,
+        else from ``owner``'s full arrays."""
+        state = {name: getattr(owner, name)[ids] for name in self.names}
+        if self.k is not None:
+            rows = self.row_of[ids]
+            have = rows >= 0
+            for name in self.names:
+                state[name][have] = self.arr[name][rows[have]]
+        return state
+
+    def write(self, ids: np.ndarray, state: dict[str, np.ndarray]) -> np.ndarray:
+        """Write ``state`` of contacts ``ids`` into the rows of those that have one;
+        returns which had (all False while the rows are not in use)."""
+        if self.k is None:
+            return np.zeros(len(ids), bool)
+        rows = self.row_of[ids]
+        have = rows >= 0
+        for name in self.names:
+            self.arr[name][rows[have]] = state[name][have]
+        return have
+
     def reset(self, ids: np.ndarray, state: dict[str, np.ndarray]) -> None:
         """Rows for contacts ``ids`` alone, with ``state``."""
+        if self.k is not None:
+            self.row_of[self.arr["idx"][: self.k]] = -1
         self.arr = {}
         self._allocate(max(2 * len(ids), 1024))
         self._put_rows(0, ids, state)
@@ -217,6 +245,7 @@ class FollowedRows:
         rows = slice(at, at + k)
         a = self.arr
         a["idx"][rows] = ids
+        self.row_of[ids] = np.arange(at, at + k)
         for name in self.names:
             a[name][rows] = state[name]
         p = slice(2 * at, 2 * (at + k))
@@ -291,6 +320,7 @@ class ContactRecord:
         self._h0 = 0  # rows from _h0 on may still be healing
         self._dirty = True
         self._activations = 0
+        self._puts = 0
 
     # ------------------------------------------------------------------ the followed set
     def _contacts_of(self, elements: np.ndarray) -> np.ndarray:
@@ -426,8 +456,8 @@ class ContactRecord:
     # ------------------------------------------------------------------ subsets
     def take(self, elements: np.ndarray, n_local: int) -> ContactRecord:
         """A record of the contacts between ``elements`` alone, their ends renumbered as
-        positions in ``elements`` (sorted); see :meth:`put`."""
-        self._flush()
+        positions in ``elements`` (sorted); see :meth:`put`. The followed rows stay as
+        they are (no rebuild follows)."""
         local = np.full(len(self._element_ptr), -1, np.int64)
         local[elements] = np.arange(len(elements))
         cand = np.unique(self._contacts_of(elements))
@@ -436,7 +466,9 @@ class ContactRecord:
         sub.first, sub.second = local[self.first[cand]], local[self.second[cand]]
         sub.weight, sub.threshold, sub.rate = self.weight[cand], self.threshold, self.rate
         sub._setup(n_local, len(cand))
-        for name in (*self._STATE, "formed_time", "last_below", "ever_above", "_followed"):
+        for name, values in self._rows.read(cand, self).items():
+            setattr(sub, name, values)
+        for name in ("formed_time", "last_below", "ever_above", "_followed"):
             setattr(sub, name, getattr(self, name)[cand])
         sub._hot_elements = self._hot_elements[elements]
         sub._ids = cand
@@ -444,13 +476,23 @@ class ContactRecord:
         return sub
 
     def put(self, sub: ContactRecord) -> None:
-        """Write back what ``sub = self.take(...)`` went through."""
-        self._flush()
+        """Write back what ``sub = self.take(...)`` went through: into the full arrays, and
+        into the followed rows for the contacts that have one; contacts the sub-record
+        follows and the rows do not join them."""
         sub._flush()
+        ids = sub._ids
         for name in (*self._STATE, "formed_time", "last_below", "ever_above", "_followed"):
-            getattr(self, name)[sub._ids] = getattr(sub, name)
+            getattr(self, name)[ids] = getattr(sub, name)
         self._hot_elements[sub._elements] = sub._hot_elements
-        self._dirty = True
+        state = {name: getattr(sub, name) for name in self._STATE}
+        have = self._rows.write(ids, state)
+        self._puts += 1
+        if self._rows.k is None or self._dirty or self._puts % PRUNE_EVERY_PUTS == 0:
+            self._dirty = True  # (and finished contacts leave at the rebuild)
+            return
+        join = ~have & sub._followed
+        if join.any():
+            self._rows.append(ids[join], {name: v[join] for name, v in state.items()})
 
     # ------------------------------------------------------------------ results
     def results(self) -> dict[str, np.ndarray]:

@@ -2,7 +2,8 @@
 to what is stored. ``python tests/pinned.py`` rewrites tests/data/pinned.npz, only in a commit
 that changes the numbers on purpose and says why (pinned first before the restructuring of
 issue 9, which left them bitwise equal; re-pinned for the multirate cases when the macro step
-went from 0.5 s to 0.35 s, and again for one coupling pass at 0.25 s)."""
+went from 0.5 s to 0.35 s, again for one coupling pass at 0.25 s, and for the slow solves
+first guesses from the predicted trajectory: 1e-10 K, the solver's tolerance)."""
 
 from __future__ import annotations
 

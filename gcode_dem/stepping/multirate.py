@@ -423,7 +423,12 @@ class _Multirate:
         solver = self.cg_solver(na0, slow)
         sub = self.record.take(fs.index) if self.record is not None else None
         energy0 = (self.st.lost_air, self.st.from_plate)
-        guess: tuple[np.ndarray, np.ndarray] | None = None
+        # first guesses of the slow solves: the predicted trajectory at the two stages
+        g = TRBDF2_GAMMA * h
+        guess: tuple[np.ndarray, np.ndarray] | None = (
+            at_t0 + g * (rate + g * curvature),
+            at_t0 + h * (rate + h * curvature),
+        )
         eps = EVENT_RESOLUTION
         out = self.schedule.output_times
         frame_times = out[(out > t0 + eps) & (out < t1 - eps)]
