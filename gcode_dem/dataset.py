@@ -34,17 +34,34 @@ if TYPE_CHECKING:
 
 
 class MemorySink:
-    """Collects frames in memory (see :class:`gcode_dem.stepping.FrameSink`)."""
+    """Collects frames in memory (see :class:`gcode_dem.stepping.FrameSink`).
 
-    def __init__(self) -> None:
+    Given ``shape = (frames, elements)``, frames go into one array allocated once (no
+    copy when the Dataset is assembled); else into a list.
+    """
+
+    def __init__(self, shape: tuple[int, int] | None = None) -> None:
         self.times: list[float] = []
-        self.frames: list[np.ndarray] = []
         self.plate: list[float] = []
+        self._array = None if shape is None else np.empty(shape)
+        self._list: list[np.ndarray] = []
 
     def write(self, time: float, temperature: np.ndarray, plate_temperature: float) -> None:
+        k = len(self.times)
+        if self._array is not None and k < len(self._array):
+            self._array[k] = temperature
+        else:
+            self._list.append(np.array(temperature, dtype=np.float64))
         self.times.append(time)
-        self.frames.append(np.array(temperature, dtype=np.float64))
         self.plate.append(plate_temperature)
+
+    @property
+    def frames(self) -> np.ndarray:
+        """The frames written, shape (frames, elements)."""
+        if self._array is None:
+            return np.array(self._list) if self._list else np.empty((0, 0))
+        head = self._array[: min(len(self.times), len(self._array))]
+        return np.concatenate([head, np.array(self._list)]) if self._list else head
 
 
 TEMPERATURE_ATTRS = {"units": "K", "long_name": "element temperature (NaN before deposition)"}
@@ -229,7 +246,7 @@ def build_dataset(
     import xarray as xr
 
     n = len(next(iter(element_coords.values()))[0])
-    temperature = np.stack(sink.frames) if sink.frames else np.empty((0, n))
+    temperature = sink.frames if sink.times else np.empty((0, n))
     coords: dict[str, Any] = {
         "time": (
             "time",

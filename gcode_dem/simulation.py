@@ -197,7 +197,7 @@ def run_model(
 
     if output is not None:
         return schema.open_result(run_to_file(model, output, progress).path)
-    sink = schema.MemorySink()
+    sink = schema.MemorySink((len(model.schedule.output_times), len(model.elements)))
     attrs, element_vars, contact_vars = _step(model, sink, progress)
     coords = schema.element_coords(model)
     return schema.build_dataset(sink, coords, attrs, element_vars, contact_vars)
