@@ -47,6 +47,7 @@ STATE_COMMANDS: dict[int, str] = {
     for w in "G4 G10 G11 G20 G21 G28 G90 G91 G92 M82 M83 M104 M109 M140 M190 M106 M107 "
     "M201 M203 M204 M205".split()
 }
+STATE_CODES = np.array(list(STATE_COMMANDS), np.int64)
 #: Commands of a print's end code (motors off, heaters off, fan off, home, relative, retract).
 END_CODES = codes_of("M84 M104 M140 M107 G28 G91 G10")
 
@@ -74,6 +75,9 @@ class Lines:
     words: dict[str, np.ndarray]  # letter -> (n,) float, NaN when absent
     present: dict[str, np.ndarray]  # letter -> (n,) bool, word present (with or without value)
     name_lines: np.ndarray  # lines starting with a name (macro), not a command word
+    code: np.ndarray  # (n,) command code (:func:`line_codes`), -1 without a command
+    is_move: np.ndarray  # (n,) bool: G0-G3
+    is_state: np.ndarray  # (n,) bool: a command of STATE_COMMANDS or a tool change (T)
 
 
 def commands(tok: Tokens) -> Lines:
@@ -115,4 +119,7 @@ def commands(tok: Tokens) -> Lines:
     seen[tok.line[sel], col[sel]] = True
     words = {ch: table[:, i] for i, ch in enumerate(AXES)}
     present = {ch: seen[:, i] for i, ch in enumerate(AXES)}
-    return Lines(letter, number, words, present, name_lines)
+    code = line_codes(letter, number)
+    is_move = np.isin(code, MOVE_CODES)
+    is_state = np.isin(code, STATE_CODES) | (letter == ord("T"))
+    return Lines(letter, number, words, present, name_lines, code, is_move, is_state)

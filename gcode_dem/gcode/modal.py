@@ -14,11 +14,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..parameters import Parameters
-from .codes import AXES, MOVE_CODES, STATE_COMMANDS, Lines, code_of, line_codes
+from .codes import AXES, STATE_COMMANDS, Lines, codes_of
 
 #: The commands that change how coordinates are read (units, absolute or relative, offsets,
 #: homing): the moves on either side of one are computed apart.
 POSITIONAL = ("G20", "G21", "G28", "G90", "G91", "G92", "M82", "M83")
+POSITIONAL_CODES = codes_of(" ".join(POSITIONAL))
 
 
 @dataclass
@@ -83,11 +84,11 @@ def walk(lines: Lines, params: Parameters) -> Walk:
     into segments: temperatures, fan, dwells and accelerations are events by line, so a
     file that switches its fan every few rows is still read in long vectorised runs.
     """
-    code = line_codes(lines.letter, lines.number)
+    code = lines.code
     is_tool = lines.letter == ord("T")
-    events = np.flatnonzero(np.isin(code, np.array(list(STATE_COMMANDS))) | is_tool)
-    cuts = np.isin(code[events], np.array([code_of(c) for c in POSITIONAL]))
-    move_lines = np.flatnonzero(np.isin(code, MOVE_CODES))
+    events = np.flatnonzero(lines.is_state)
+    cuts = np.isin(code[events], POSITIONAL_CODES)
+    move_lines = np.flatnonzero(lines.is_move)
     bounds = np.searchsorted(move_lines, events[cuts])
     w = Walk(params)
     prev, k_cut = 0, 0

@@ -22,11 +22,9 @@ from .arcs import expand_arcs
 from .codes import (
     END_CODES,
     MOVE_CODES,
-    STATE_COMMANDS,
     Lines,
     command_counts,
     commands,
-    line_codes,
 )
 from .layers import layers_of
 from .modal import Walk, walk
@@ -75,7 +73,6 @@ class _File:
     name: str
     tok: Tokens
     lines: Lines
-    code: np.ndarray  # (lines,) command code of each line, -1 without one
     settings: dict[str, str]
 
     def text(self, ln: int) -> str:
@@ -140,15 +137,15 @@ def _open(source: str | Path | BinaryIO | TextIO) -> _File:
     check_text(buf, name)
     tok = tokenise(buf, name)
     lines = commands(tok)
-    return _File(buf, name, tok, lines, line_codes(lines.letter, lines.number), _settings(buf))
+    return _File(buf, name, tok, lines, _settings(buf))
 
 
 def _classify(f: _File, report: ReadReport) -> None:
     """Count commands (known and ignored, macros by name), warn of lines without a command,
     refuse malformed words and numbers on executed commands."""
-    code, lines, tok = f.code, f.lines, f.tok
-    is_tool = lines.letter == ord("T")
-    known = np.isin(code, MOVE_CODES) | np.isin(code, np.array(list(STATE_COMMANDS))) | is_tool
+    lines, tok = f.lines, f.tok
+    code = lines.code
+    known = lines.is_move | lines.is_state
     has_cmd = lines.letter > 0
     report.commands = command_counts(code[has_cmd])
     report.ignored = command_counts(code[has_cmd & ~known])
@@ -291,7 +288,7 @@ def _toolpath(f: _File, mv: dict[str, np.ndarray], w: Walk, report: ReadReport) 
     report.extrusion_moves = int(extruding.sum())
     cols = [np.concatenate([start[extruding, i], end[extruding, i]]) for i in range(3)]
     report.extents_mm = np.array([[c.min() for c in cols], [c.max() for c in cols]])
-    _check_cut_off(report, f.code, mv["line"], extruding, f.tok.n_lines)
+    _check_cut_off(report, f.lines.code, mv["line"], extruding, f.tok.n_lines)
     # where a move does not start at the last end (G28 homing) a zero-time travel joins them
     jump = np.flatnonzero(np.any(start[1:] != end[:-1], axis=1)) + 1
     if len(jump):
