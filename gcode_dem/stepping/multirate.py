@@ -277,7 +277,7 @@ class _Multirate:
         out = np.zeros(na)
         self.add_k(self.st.T, out)
         out -= self.st.diag[:na] * self.st.T[:na]
-        out += self.st.hA[:na] * self.st.n_open[:na] * self.t_amb + self.st.gp[:na] * self.plate(t)
+        out += self.st.air(na) * self.t_amb + self.st.gp[:na] * self.plate(t)
         return out
 
     def k_product(self, na: int, values: np.ndarray, where: np.ndarray) -> np.ndarray:
@@ -353,7 +353,7 @@ class _Multirate:
             extra = (self.k_product(na, fast[0], ~slow), self.k_product(na, fast[1], ~slow))
         system = ImplicitSystem(
             self.capacity[:na],
-            self.st.hA[:na] * self.st.n_open[:na],
+            self.st.air(na),
             self.st.gp[:na],
             self.t_amb,
             solve,
@@ -471,8 +471,7 @@ class _Multirate:
         times = self.schedule.output_times
         k = int(np.searchsorted(times, t - EVENT_RESOLUTION))
         if k < len(times) and abs(times[k] - t) <= EVENT_RESOLUTION:
-            shown = np.where(np.arange(self.n) < self.st.na, self.st.T, np.nan)
-            self.sink.write(float(t), shown, self.plate(t))
+            self.sink.write(float(t), self.st.shown(), self.plate(t))
 
     def run(self) -> Handover | None:
         eps, p, sched, st = EVENT_RESOLUTION, self.params, self.schedule, self.st

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import cached_property
 from typing import TYPE_CHECKING
 
@@ -86,4 +86,4 @@ class Observers:
     sink: FrameSink
     record: ElementRecord | None = None
     progress: Callable[[float], None] | None = None
-    macro_step: Callable[[int, int], None] | None = field(default=None)
+    macro_step: Callable[[int, int], None] | None = None
