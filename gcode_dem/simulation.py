@@ -8,6 +8,7 @@ import itertools
 import time as _time
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import TYPE_CHECKING, BinaryIO, TextIO
 
@@ -19,7 +20,15 @@ from .errors import GcodeDemError
 from .network import Network, build_network
 from .parameters import FRAME_SPACING_COOLING, FRAME_SPACING_PRINTING, Parameters
 from .records import REHEAT_TOLERANCE, ContactRecord, ElementRecord
-from .stepping import Observers, Problem, Schedule, choose_time_step, make_schedule, run
+from .stepping import (
+    EVENT_RESOLUTION,
+    Observers,
+    Problem,
+    Schedule,
+    choose_time_step,
+    make_schedule,
+    run,
+)
 from .stepping.driver import resolve_method
 from .toolpath import Toolpath, check_toolpath
 
@@ -42,9 +51,9 @@ class Model:
     time_step: float
     convection: tuple[np.ndarray, np.ndarray] | None = None  # (times, h) with a part fan
 
-    @property
+    @cached_property
     def problem(self) -> Problem:
-        """What the stepper solves."""
+        """What the stepper solves (built once: its conductance matrix is cached)."""
         return Problem(
             self.network,
             self.deposition_time,
@@ -220,7 +229,7 @@ class _Watch:
         self.sink, self.time, self.frame = sink, time, np.empty(0)
 
     def write(self, time: float, temperature: np.ndarray, plate_temperature: float) -> None:
-        if abs(time - self.time) <= 1e-9:
+        if abs(time - self.time) <= EVENT_RESOLUTION:
             self.frame = np.array(temperature)
         self.sink.write(time, temperature, plate_temperature)
 
