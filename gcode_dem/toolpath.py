@@ -223,13 +223,9 @@ def _road_polyline(centres: np.ndarray, spacing: float) -> list[np.ndarray]:
         return [centres[0] - half, centres[0] + half]
     d_first = centres[1] - centres[0]
     d_last = centres[-1] - centres[-2]
-    pts = [centres[0] - 0.5 * d_first]
     steps = np.diff(centres, axis=0)
-    for k in range(1, len(centres) - 1):
-        if not np.allclose(steps[k - 1], steps[k]):
-            pts.append(centres[k])
-    pts.append(centres[-1] + 0.5 * d_last)
-    return pts
+    corner = ~np.isclose(steps[:-1], steps[1:]).all(axis=1)  # (np.allclose's test, per centre)
+    return [centres[0] - 0.5 * d_first, *centres[1:-1][corner], centres[-1] + 0.5 * d_last]
 
 
 def paper_dataset(number: int, params: Parameters | None = None) -> Toolpath:
