@@ -1,5 +1,6 @@
-"""The long cases (`make bench-large`, about 15 minutes): the 24,500-element block's accuracy
-against a fine explicit reference at every frame, and the scaling rows of the 24,500- and
+"""The long cases (`make bench-large`, about 16 minutes): the 24,500-element block's accuracy
+against a fine explicit reference at every frame, the same for thin layers (0.2 and 0.1 mm;
+alone: `python bench/large.py --thin`), and the scaling rows of the 24,500- and
 125,000-element blocks, each in a fresh process."""
 
 from __future__ import annotations
@@ -49,9 +50,47 @@ def block_accuracy(layers: int = 20, rows: int = 35, columns: int = 35) -> None:
         ref.close()
 
 
+def thin_layers(layers: int = 10, rows: int = 20, columns: int = 20) -> None:
+    """Blocks of 0.2 and 0.1 mm layers: both methods against Heun at a fortieth of the
+    stability limit, at every frame (the limit scales with the element size squared)."""
+    import dataclasses
+
+    import numpy as np
+
+    import gcode_dem as gd
+
+    for height in (0.2e-3, 0.1e-3):
+        base = gd.Parameters(layer_height=height)
+        tp = gd.rectangle(layers, rows, columns, base)
+        limit = gd.build_model(tp, base).problem.stability_limit
+        fine = dataclasses.replace(base, method="heun+trbdf2", time_step=limit / 40)
+        start = time.perf_counter()
+        ref = gd.simulate(tp, fine)
+        ref_wall = time.perf_counter() - start
+        for method in ("heun+trbdf2", "multirate"):
+            ds = gd.simulate(tp, dataclasses.replace(base, method=method))
+            err = np.nanmax(np.abs(ds.temperature.values - ref.temperature.values), axis=1)
+            bond = np.abs(ds.contact_bond_time.values - ref.contact_bond_time.values)
+            heal = np.abs(ds.contact_healing.values - ref.contact_healing.values)
+            print(
+                f"{height * 1e3:.1f} mm layers ({layers * rows * columns:,} elements, "
+                f"limit {limit * 1e3:.2f} ms), {method}: "
+                f"worst {err.max():.3f} K ({(err > 0.5).sum()} of {len(err)} frames over "
+                f"0.5 K), bond time worst {np.nanmax(bond):.3f} s (p99 "
+                f"{np.nanpercentile(bond, 99):.3f} s), healing {np.nanmax(heal):.4f}, energy "
+                f"{ds.attrs['energy_balance_relative_error']:.1e}; stepping "
+                f"{ds.attrs['stepping_wall_time']:.1f} s, reference {ref_wall:.0f} s"
+            )
+
+
 def main() -> int:
+    if "--thin" in sys.argv:
+        thin_layers()
+        return 0
     print("accuracy at mid size: the default method against the fine reference")
     block_accuracy()
+    print("\nthin layers: both methods against the fine reference")
+    thin_layers()
     print("\nscaling: solid rectangles, print + cooldown, default method, streamed to NetCDF")
     for size in ("20x35x35", "50x50x50"):
         cmd = [sys.executable, str(BENCH), "--scaling", size]

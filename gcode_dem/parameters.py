@@ -206,18 +206,22 @@ class Parameters:
     multirate_min_elements: int = param(20_000, "1", Check("integer", low=0.0, low_open=True))
     """With ``method = "auto"``: parts of this many elements or more use ``"multirate"``
     (below it the explicit method is as fast, docs/performance.md)."""
-    multirate_step: float = param(0.25, "s", POSITIVE)
+    multirate_step: float | None = param(None, "s", OPTIONAL_POSITIVE)
     """With ``method = "multirate"``: the implicit step of the slow elements while printing,
-    s (with one coupling pass, 0.25 s is 0.30 K off the fine reference on a 24,500-element
-    block and 12 % faster than two passes at 0.35 s; 0.5 s with two passes was 0.77 K off:
-    docs/performance.md)."""
+    s. ``None``: 6 times the part's explicit stability limit, at most 0.25 s (0.245 s for
+    the paper's 0.4 mm elements, 61 ms at 0.2 mm layers, 15 ms at 0.1 mm). The limit
+    scales with the element size squared, and so must this step: the fast and slow sets
+    exchange heat across contacts that relax in about a stability limit, and at 24 limits
+    (0.25 s at 0.2 mm layers) the coupling was 15 K off, at 12 limits (0.1 mm) it diverged
+    (docs/performance.md)."""
     multirate_passes: int = param(1, "1", Check("integer", low=1.0, high=2.0))
     """With ``method = "multirate"``: coupling passes of the fast and slow sets per macro
     step (1: the fast set sees the slow one along the last step's trajectory continued;
     2: then again along the slow set's first solution)."""
-    hot_window: float = param(4.0, "s", POSITIVE)
+    hot_window: float | None = param(None, "s", OPTIONAL_POSITIVE)
     """With ``method = "multirate"``: elements deposited this recently take fine explicit
-    steps, s."""
+    steps, s. ``None``: 100 stability limits, at most 4 s (4 s for 0.4 mm elements, 1 s at
+    0.2 mm layers: a fresh element relaxes towards its neighbours in a few limits)."""
     hot_rings: int = param(3, "1", Check("integer", low=0.0, low_open=True))
     """With ``method = "multirate"``: rings of contact neighbours added to the fast set (>= 1)."""
     cooldown_max_step: float = param(16.0, "s", POSITIVE)

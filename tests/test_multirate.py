@@ -93,3 +93,20 @@ def test_multirate_with_radiation_falls_back_to_the_explicit_method():
         gd.rectangle(2, 3, 5, params), gd.Parameters(radiation=True, method="heun+trbdf2")
     )
     assert np.array_equal(ds.temperature.values, heun.temperature.values, equal_nan=True)
+
+
+@pytest.mark.parametrize("layer_height", [0.2e-3])
+def test_multirate_steps_scale_with_the_layer_height(layer_height):
+    # the stability limit, and with it the time over which two elements in contact relax,
+    # scales with the element size squared: at 0.2 mm layers a 0.25 s macro step (the
+    # default fitted to 0.4 mm) was 15 K off, at 0.1 mm it diverged
+    params = gd.Parameters(layer_height=layer_height)
+    tp = gd.rectangle(10, 20, 20, params)
+    model = gd.build_model(tp, params)
+    limit = model.problem.stability_limit
+    assert limit == pytest.approx(0.0409 * (layer_height / 0.4e-3) ** 2, rel=0.02)
+    ref = gd.simulate(tp, dataclasses.replace(params, method="heun+trbdf2", time_step=limit / 40))
+    multi = gd.simulate(tp, dataclasses.replace(params, method="multirate"))
+    assert np.nanmax(np.abs(multi.temperature.values - ref.temperature.values)) < 0.5
+    assert multi.attrs["energy_balance_relative_error"] < 1e-8
+    assert np.allclose(multi.contact_healing, ref.contact_healing, atol=0.01)

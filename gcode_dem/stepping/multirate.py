@@ -61,6 +61,10 @@ from .state import State
 
 #: Relative residual of the slow set's conjugate-gradient solves.
 SLOW_CG_TOLERANCE = 1e-10
+#: ``multirate_step`` and ``hot_window`` left at None: these many stability limits of the
+#: part, at most the values measured on 0.4 mm elements (docs/performance.md).
+MACRO_STEP_LIMITS, MACRO_STEP_MAX = 6.0, 0.25
+HOT_WINDOW_LIMITS, HOT_WINDOW_MAX = 100.0, 4.0
 #: TR-BDF2 as a quadrature of the fluxes over a step of length 1 (nodes t0, t0 + gamma h,
 #: t0 + h): the energy a slow element takes in is exactly these weights times the fluxes.
 _Q0 = TRBDF2_A * TRBDF2_GAMMA / 2
@@ -254,6 +258,10 @@ class _Multirate:
         self.sink, self.record = observers.sink, observers.record
         self.dep_time, self.dep_temp = problem.deposition_time, problem.deposition_temperature
         self.dt_fine = problem.time_step
+        p = self.params
+        limit = problem.stability_limit
+        self.macro = p.multirate_step or min(MACRO_STEP_MAX, MACRO_STEP_LIMITS * limit)
+        self.hot_window = p.hot_window or min(HOT_WINDOW_MAX, HOT_WINDOW_LIMITS * limit)
         n = self.n = problem.n
         self.t_amb = self.params.ambient_temperature
         self.hard_times = problem.hard_times
@@ -476,7 +484,7 @@ class _Multirate:
     def run(self) -> Handover | None:
         eps, p, sched, st = EVENT_RESOLUTION, self.params, self.schedule, self.st
         progress = self.observers.progress
-        macro = p.multirate_step
+        macro = self.macro
         ladder_cap = max(macro, p.output_interval_cooling)
         h_ladder = macro
         t = 0.0
@@ -494,7 +502,7 @@ class _Multirate:
             if t >= sched.end - eps:
                 return None
             next_hard = float(self.hard_times[np.searchsorted(self.hard_times, t + eps, "right")])
-            first_recent = int(np.searchsorted(self.dep_time, t - p.hot_window, side="left"))
+            first_recent = int(np.searchsorted(self.dep_time, t - self.hot_window, side="left"))
             t1 = t + macro
             if t1 + 0.5 * macro >= next_hard:
                 # never longer than a macro step: the last two before a hard time share it

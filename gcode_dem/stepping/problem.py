@@ -61,6 +61,11 @@ class Problem:
         return hard_times(self.schedule, self.params, self.convection)
 
     @cached_property
+    def stability_limit(self) -> float:
+        """The forward-Euler stability limit of the part, s (what scales its time steps)."""
+        return self.network.stability_limit(float(self.deposition_temperature.max(initial=0.0)))
+
+    @cached_property
     def conductance_matrix(self):  # noqa: ANN201 - scipy.sparse.csr_array
         return self.network.conductance_matrix()
 
