@@ -399,10 +399,11 @@ class ContactRecord:
     ) -> None:
         """Account one step from ``before`` (at ``t0``) to ``after`` (at ``t0 + dt``).
 
-        ``after`` holds element temperatures indexed like the contacts' ends (it may stop
-        after the last deposited element); ``before`` is not needed (each contact keeps
-        its interface temperature of the last step). ``risen``: the elements that rose above
-        the threshold in this step, if the caller knows them.
+        ``before`` and ``after`` hold element temperatures indexed like the contacts' ends
+        (they may stop after the last deposited element); each followed contact keeps its
+        interface temperature of the last step, ``before`` gives it to the contacts that
+        come back. ``risen``: the elements that rose above the threshold in this step, if
+        the caller knows them.
         """
         thr = self.threshold
         # reheats: an element rising above the threshold brings its contacts back
@@ -413,10 +414,20 @@ class ContactRecord:
             known[:] = hot
         if len(risen):
             back = self._contacts_of(risen)
-            back = back[~np.isnan(self.formed_time[back]) & ~self._followed[back]]
+            back = np.unique(back[~np.isnan(self.formed_time[back]) & ~self._followed[back]])
             if len(back):
-                self._flush()
+                # their interface temperature of the step's start, as if they had been
+                # followed all along (what they kept is from when they left)
+                fa, fb = self.first[back], self.second[back]
+                tif = before[fb] + self.weight[back] * (before[fa] - before[fb])
+                self._tif[back], self._rate_prev[back] = tif, self.rate(tif)
                 self._followed[back] = True
+                if self._rows.k is None or self._dirty:
+                    self._dirty = True
+                else:  # after the last row, as new contacts are (no rebuild for them)
+                    self._rows.append(
+                        back, {name: getattr(self, name)[back] for name in self._STATE}
+                    )
         if self._dirty:
             self._rebuild(after)
         k = self._rows.k
