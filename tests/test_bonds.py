@@ -144,3 +144,25 @@ def test_bond_tracking_off_changes_no_temperature():
     assert np.isnan(off.contact_healing.values).all()
     assert np.isnan(off.contact_bond_time.values).all()
     assert np.array_equal(on.contact_first.values, off.contact_first.values)
+
+
+def test_contact_coming_back_on_a_reheat_crosses_from_the_steps_start():
+    """A contact that left the followed set (cold at both ends) and comes back when a
+    reheat lifts it above the threshold locates that crossing from its interface
+    temperature at the start of the step, not from the one it had when it left."""
+    rec = ContactRecord(np.array([0]), np.array([1]), np.array([0.5]), gd.Parameters())
+    thr = rec.threshold
+
+    def at(kelvin_above):
+        return np.full(2, thr + kelvin_above)
+
+    rec.activate(slice(0, 2), at(20), 0.0)
+    rec.step(0.0, 1.0, at(20), at(20))  # above for 1 s
+    rec.step(1.0, 1.0, at(20), at(-10))  # falls below two thirds into the step
+    rec.results()  # (flushes: the next step rebuilds the followed set)
+    rec.step(2.0, 1.0, at(-10), at(-10))  # cold at both ends: leaves the followed set
+    rec.step(3.0, 1.0, at(-10), at(-2))  # warms, still below: not followed
+    rec.step(4.0, 1.0, at(-2), at(6))  # back above a quarter into the step
+    out = rec.results()
+    assert out["time_above"][0] == pytest.approx(1 + 20 / 30 + 6 / 8)
+    assert np.isnan(out["time_to_last_below"][0])  # above at the end
