@@ -15,11 +15,25 @@ from pathlib import Path
 BENCH = Path(__file__).resolve().parent / "bench.py"
 
 
+def against(ds, ref) -> str:  # noqa: ANN001 - xarray Datasets
+    """How far ``ds`` is from the reference run ``ref``: frames, bonds, energy, time."""
+    import numpy as np
+
+    err = np.nanmax(np.abs(ds.temperature.values - ref.temperature.values), axis=1)
+    bond = np.abs(ds.contact_bond_time.values - ref.contact_bond_time.values)
+    heal = np.abs(ds.contact_healing.values - ref.contact_healing.values)
+    return (
+        f"{ds.attrs['method']}: worst {err.max():.3f} K over {len(err)} frames "
+        f"({(err > 0.5).sum()} over 0.5 K), bond time worst {np.nanmax(bond):.3f} s "
+        f"(p99 {np.nanpercentile(bond, 99):.3f} s), healing worst {np.nanmax(heal):.4f}, "
+        f"energy {ds.attrs['energy_balance_relative_error']:.1e}; stepping "
+        f"{ds.attrs['stepping_wall_time']:.1f} s"
+    )
+
+
 def block_accuracy(layers: int = 20, rows: int = 35, columns: int = 35) -> None:
     """The default method against Heun at a fortieth of the stability limit (the issue's
     acceptable reference where Euler at 0.5 ms would take too long)."""
-    import numpy as np
-
     import gcode_dem as gd
 
     tp = gd.rectangle(layers, rows, columns)
@@ -35,16 +49,9 @@ def block_accuracy(layers: int = 20, rows: int = 35, columns: int = 35) -> None:
         ref = gd.simulate(tp, fine, output=f"{tmp}/ref.nc")
         ref_wall = time.perf_counter() - start
         ds = gd.simulate(tp, output=f"{tmp}/fast.nc")
-        err = np.nanmax(np.abs(ds.temperature.values - ref.temperature.values), axis=1)
-        bond = np.abs(ds.contact_bond_time.values - ref.contact_bond_time.values)
-        heal = np.abs(ds.contact_healing.values - ref.contact_healing.values)
         print(
             f"{layers}x{rows}x{columns} ({layers * rows * columns:,} elements), "
-            f"{ds.attrs['method']}: worst {err.max():.3f} K over {len(err)} frames "
-            f"({(err > 0.5).sum()} over 0.5 K), bond time worst {np.nanmax(bond):.3f} s "
-            f"(p99 {np.nanpercentile(bond, 99):.3f} s), healing worst {np.nanmax(heal):.4f}, "
-            f"energy {ds.attrs['energy_balance_relative_error']:.1e}; stepping "
-            f"{ds.attrs['stepping_wall_time']:.1f} s, reference {ref_wall:.0f} s"
+            f"{against(ds, ref)}, reference {ref_wall:.0f} s"
         )
         ds.close()
         ref.close()
@@ -54,8 +61,6 @@ def thin_layers(layers: int = 10, rows: int = 20, columns: int = 20) -> None:
     """Blocks of 0.2 and 0.1 mm layers: both methods against Heun at a fortieth of the
     stability limit, at every frame (the limit scales with the element size squared)."""
     import dataclasses
-
-    import numpy as np
 
     import gcode_dem as gd
 
@@ -69,17 +74,9 @@ def thin_layers(layers: int = 10, rows: int = 20, columns: int = 20) -> None:
         ref_wall = time.perf_counter() - start
         for method in ("heun+trbdf2", "multirate"):
             ds = gd.simulate(tp, dataclasses.replace(base, method=method))
-            err = np.nanmax(np.abs(ds.temperature.values - ref.temperature.values), axis=1)
-            bond = np.abs(ds.contact_bond_time.values - ref.contact_bond_time.values)
-            heal = np.abs(ds.contact_healing.values - ref.contact_healing.values)
             print(
                 f"{height * 1e3:.1f} mm layers ({layers * rows * columns:,} elements, "
-                f"limit {limit * 1e3:.2f} ms), {method}: "
-                f"worst {err.max():.3f} K ({(err > 0.5).sum()} of {len(err)} frames over "
-                f"0.5 K), bond time worst {np.nanmax(bond):.3f} s (p99 "
-                f"{np.nanpercentile(bond, 99):.3f} s), healing {np.nanmax(heal):.4f}, energy "
-                f"{ds.attrs['energy_balance_relative_error']:.1e}; stepping "
-                f"{ds.attrs['stepping_wall_time']:.1f} s, reference {ref_wall:.0f} s"
+                f"limit {limit * 1e3:.2f} ms), {against(ds, ref)}, reference {ref_wall:.0f} s"
             )
 
 
