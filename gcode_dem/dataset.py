@@ -27,7 +27,9 @@ from ._version import __version__
 from .atomic import atomic_path
 from .contacts import FACES, KINDS
 from .errors import GcodeDemError, OutputError
+from .stepping.driver import method_name
 from .stepping.events import INSTANT_NAMES
+from .stepping.multirate import multirate_times
 
 if TYPE_CHECKING:
     import xarray as xr
@@ -406,6 +408,8 @@ def result_attrs(model: Any, energy: Any, steps: int, wall: float) -> dict:
             "end_time": model.schedule.end,
             "time_step_used": model.time_step,
             "time_step_used_units": "s",
+            "stability_limit": model.problem.stability_limit,
+            "stability_limit_units": "s",
             "n_steps": steps,
             "stepping_wall_time": wall,
             "stepping_wall_time_units": "s",
@@ -424,6 +428,17 @@ def result_attrs(model: Any, energy: Any, steps: int, wall: float) -> dict:
             "warnings": "; ".join(model.toolpath.warnings),
         }
     )
+    attrs["method"] = method_name(model.problem)  # (what ran: radiation needs heun+trbdf2)
+    if attrs["method"] == "multirate":
+        macro, window = multirate_times(model.params, model.problem.stability_limit)
+        attrs.update(
+            {
+                "multirate_step_used": macro,
+                "multirate_step_used_units": "s",
+                "hot_window_used": window,
+                "hot_window_used_units": "s",
+            }
+        )
     for key, value in model.toolpath.metadata.items():
         attrs[f"toolpath_{key}"] = value
     return attrs

@@ -110,3 +110,16 @@ def test_multirate_steps_scale_with_the_layer_height(layer_height):
     assert np.nanmax(np.abs(multi.temperature.values - ref.temperature.values)) < 0.5
     assert multi.attrs["energy_balance_relative_error"] < 1e-8
     assert np.allclose(multi.contact_healing, ref.contact_healing, atol=0.01)
+
+
+def test_results_say_which_steps_multirate_took():
+    params = gd.Parameters(method="multirate", cooldown=5.0)
+    ds = gd.simulate(gd.rectangle(2, 3, 4), params)
+    limit = ds.attrs["stability_limit"]
+    assert ds.attrs["multirate_step_used"] == pytest.approx(min(0.25, 6 * limit))
+    assert ds.attrs["hot_window_used"] == pytest.approx(min(4.0, 100 * limit))
+    assert ds.attrs["time_step_used"] == pytest.approx(limit / 10)
+    # a radiating part is stepped by heun+trbdf2 (multirate is linear only), and says so
+    radiating = gd.simulate(gd.rectangle(2, 3, 4), dataclasses.replace(params, radiation=True))
+    assert radiating.attrs["method"] == "heun+trbdf2"
+    assert "multirate_step_used" not in radiating.attrs

@@ -54,12 +54,17 @@ def resolve_method(params: Parameters, n: int) -> str:
     return "multirate" if n >= params.multirate_min_elements else "heun+trbdf2"
 
 
+def method_name(problem: Problem) -> str:
+    """The name of the method that steps ``problem`` (a linear-only one gives way to its
+    ``with_radiation`` when the part radiates)."""
+    name = resolve_method(problem.params, problem.n)
+    fallback = METHODS[name].with_radiation
+    return fallback if fallback is not None and problem.radiation else name
+
+
 def method_of(problem: Problem) -> Method:
     """The method that steps ``problem``."""
-    method = METHODS[resolve_method(problem.params, problem.n)]
-    if method.with_radiation is not None and problem.radiation:
-        method = METHODS[method.with_radiation]
-    return method
+    return METHODS[method_name(problem)]
 
 
 def run(problem: Problem, observers: Observers) -> tuple[EnergyBalance, int]:

@@ -42,6 +42,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from ..network import segment_positions
+from ..parameters import Parameters
 from ..records import ElementRecord
 from .cooldown import IMPLICIT_GROWTH
 from .events import EVENT_RESOLUTION, merge_times, plate_temperature
@@ -79,6 +80,13 @@ class _Rows:
         self.row = np.repeat(np.arange(len(rows)), counts)
         self.col = K.indices[pos]
         self.val = K.data[pos]
+
+
+def multirate_times(params: Parameters, stability_limit: float) -> tuple[float, float]:
+    """``multirate_step`` and ``hot_window`` in force, s (see :class:`Parameters`)."""
+    macro = params.multirate_step or min(MACRO_STEP_MAX, MACRO_STEP_LIMITS * stability_limit)
+    window = params.hot_window or min(HOT_WINDOW_MAX, HOT_WINDOW_LIMITS * stability_limit)
+    return macro, window
 
 
 def fast_set(
@@ -258,10 +266,7 @@ class _Multirate:
         self.sink, self.record = observers.sink, observers.record
         self.dep_time, self.dep_temp = problem.deposition_time, problem.deposition_temperature
         self.dt_fine = problem.time_step
-        p = self.params
-        limit = problem.stability_limit
-        self.macro = p.multirate_step or min(MACRO_STEP_MAX, MACRO_STEP_LIMITS * limit)
-        self.hot_window = p.hot_window or min(HOT_WINDOW_MAX, HOT_WINDOW_LIMITS * limit)
+        self.macro, self.hot_window = multirate_times(self.params, problem.stability_limit)
         n = self.n = problem.n
         self.t_amb = self.params.ambient_temperature
         self.hard_times = problem.hard_times
