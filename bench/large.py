@@ -40,7 +40,7 @@ def block_accuracy(layers: int = 20, rows: int = 35, columns: int = 35) -> None:
     model = gd.build_model(tp)
     fine = gd.Parameters(
         method="heun+trbdf2",
-        time_step=model.network.stability_limit(493.0) / 40,
+        time_step=model.problem.stability_limit / 40,
         output_interval_printing=model.params.output_interval_printing,
         output_interval_cooling=model.params.output_interval_cooling,
     )
