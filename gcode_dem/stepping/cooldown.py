@@ -51,6 +51,7 @@ class Cooldown:
     def __init__(self, problem: Problem, observers: Observers, state: State):
         self.problem, self.observers, self.state = problem, observers, state
         self.solvers: dict[float, Callable[[np.ndarray], np.ndarray]] = {}
+        self._prev: tuple[np.ndarray, float] | None = None
 
     def _longest(self, t: float) -> float:
         """Longest step at ``t``: the part cools more and more slowly, so steps grow up to
@@ -110,11 +111,19 @@ class Cooldown:
         solvers = self.solvers
 
         def solve(step: float, rhs: np.ndarray, guess: np.ndarray | None) -> np.ndarray:
-            return cached_solver(solvers, K, diag, capacity, step, reuse=recurs)(rhs)
+            return cached_solver(solvers, K, diag, capacity, step, reuse=recurs)(rhs, guess)
 
         flux0 = K @ T - diag * T + c_air * t_amb + gp * tp0
         system = ImplicitSystem(capacity, c_air, gp, t_amb, solve)
-        x_mid, x_end, lost, gained = trbdf2_step(system, T, h, (tp0, tp_mid, tp1), flux0)
+        rate0 = flux0 / capacity
+        guess = None
+        if self._prev is not None:  # the trajectory's curvature from the last step
+            accel = (rate0 - self._prev[0]) / self._prev[1]
+            guess = tuple(T + s * (rate0 + 0.5 * s * accel) for s in (g, h))
+        self._prev = (rate0, h)
+        x_mid, x_end, lost, gained = trbdf2_step(
+            system, T, h, (tp0, tp_mid, tp1), flux0, guess=guess
+        )
         t1 = t + h
         frames, record = self.frames, obs.record
         tracking = record is not None and record.tracking_tg

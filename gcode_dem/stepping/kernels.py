@@ -263,14 +263,14 @@ def _implicit_solver(
             diag_pivot_thresh=0.0,
             options={"SymmetricMode": True},
         )
-        return lu.solve
+        return lambda b, guess=None: lu.solve(b)  # noqa: ARG005 - a direct solve needs none
     matrix = matrix.tocsr()
     inv_diag = 1.0 / matrix.diagonal()
     precond = spla.LinearOperator(matrix.shape, matvec=lambda v: inv_diag * v, dtype=float)
     last: list[np.ndarray] = []
 
-    def solve(b: np.ndarray) -> np.ndarray:
-        x0 = last[0] if last else inv_diag * b
+    def solve(b: np.ndarray, guess: np.ndarray | None = None) -> np.ndarray:
+        x0 = guess if guess is not None else last[0] if last else inv_diag * b
         x, info = spla.cg(matrix, b, x0=x0, rtol=CG_TOLERANCE, atol=0.0, M=precond, maxiter=1000)
         if info != 0:  # pragma: no cover - the matrix is SPD and diagonally dominant
             raise RuntimeError(f"conjugate gradients did not converge (info={info})")
