@@ -24,6 +24,10 @@ TRBDF2_GAMMA = 2.0 - math.sqrt(2.0)
 TRBDF2_W = (1.0 - TRBDF2_GAMMA) / (2.0 - TRBDF2_GAMMA)
 TRBDF2_A = 1.0 / (TRBDF2_GAMMA * (2.0 - TRBDF2_GAMMA))
 TRBDF2_B = (1.0 - TRBDF2_GAMMA) ** 2 / (TRBDF2_GAMMA * (2.0 - TRBDF2_GAMMA))
+#: TR-BDF2 as a quadrature of the fluxes over a step of length 1 (nodes t0, t0 + gamma h,
+#: t0 + h): the energy an implicit element takes in is exactly these weights times them.
+TRBDF2_Q0 = TRBDF2_A * TRBDF2_GAMMA / 2
+TRBDF2_Q1 = TRBDF2_W
 #: Relative residual of the conjugate-gradient solves.
 CG_TOLERANCE = 1e-12
 
@@ -168,7 +172,7 @@ def trbdf2_step(
     if extra is not None:
         rhs += extra[1]
     x_end = solve(2 * wh, 0.5 * rhs, x_mid + (h - g) * rate if guess is None else guess[1])
-    q0, q1 = TRBDF2_A * TRBDF2_GAMMA / 2, TRBDF2_W
+    q0, q1 = TRBDF2_Q0, TRBDF2_Q1
     mean_t = q0 * (T + x_mid) + q1 * x_end
     air, plate_c = (c_air, gp) if weight is None else (weight * c_air, weight * gp)
     lost = h * float(air @ (mean_t - t_amb))

@@ -48,8 +48,9 @@ from .cooldown import IMPLICIT_GROWTH
 from .events import EVENT_RESOLUTION, merge_times, plate_temperature
 from .explicit import Handover
 from .kernels import (
-    TRBDF2_A,
     TRBDF2_GAMMA,
+    TRBDF2_Q0,
+    TRBDF2_Q1,
     TRBDF2_W,
     ImplicitSystem,
     Operator,
@@ -66,10 +67,6 @@ SLOW_CG_TOLERANCE = 1e-10
 #: part, at most the values measured on 0.4 mm elements (docs/performance.md).
 MACRO_STEP_LIMITS, MACRO_STEP_MAX = 6.0, 0.25
 HOT_WINDOW_LIMITS, HOT_WINDOW_MAX = 100.0, 4.0
-#: TR-BDF2 as a quadrature of the fluxes over a step of length 1 (nodes t0, t0 + gamma h,
-#: t0 + h): the energy a slow element takes in is exactly these weights times the fluxes.
-_Q0 = TRBDF2_A * TRBDF2_GAMMA / 2
-_Q1 = TRBDF2_W
 
 
 class _Rows:
@@ -456,7 +453,7 @@ class _Multirate:
                 rate, curvature = quadratic_through(at_t0, x_mid, x_end, h)
         # refluxing: the fast set sent heat against the predicted slow temperatures, the
         # slow set took it in against its own; the difference goes back to the fast side
-        q0, q1 = _Q0 * h, _Q1 * h
+        q0, q1 = TRBDF2_Q0 * h, TRBDF2_Q1 * h
         col, val = fs.fs_col, fs.fs_val
         taken = q0 * (at_t0[col] + x_mid[col]) + q1 * x_end[col]
         sent = at_t0[col] * h + rate[col] * (0.5 * h * h) + curvature[col] * run.w2
