@@ -130,7 +130,7 @@ class Cooldown:
         if tracking or (self.k_frame < len(frames) and frames[self.k_frame] < t1 - eps):
             # between the ends: the cubic with the step's end values and rates
             flux1 = K @ x_end - diag * x_end + c_air * t_amb + gp * tp1
-            curve = _Hermite(T, x_end, flux0 / capacity, flux1 / capacity, h)
+            curve = _Hermite(T, x_end, rate0, flux1 / capacity, h)
         while self.k_frame < len(frames) and frames[self.k_frame] <= t1 + eps:
             tau = float(frames[self.k_frame])
             shown = x_end if abs(tau - t1) <= eps else curve(tau - t)
