@@ -67,37 +67,58 @@ class Cooldown:
         if self.state.set_convection(t):
             self.solvers.clear()
 
-    def run(self, t_start: float, h_first: float) -> None:
+    def start(self, t_start: float, h_first: float) -> Cooldown:
+        """Begin at ``t_start`` with a first step of ``h_first``, s."""
+        self.t_start, self.t, self.h_target = float(t_start), float(t_start), float(h_first)
+        self.k_frame = 0
+        self.lost_air = self.from_plate = 0.0  # summed apart: they are small increments
+        self._set_convection(self.t)
+        return self
+
+    _RUN_STATE = ("t_start", "t", "h_target", "k_frame", "lost_air", "from_plate", "_prev")
+
+    def snapshot(self) -> dict:
+        return {name: getattr(self, name) for name in self._RUN_STATE}
+
+    def restore(self, snapshot: dict) -> None:
+        for name in self._RUN_STATE:
+            setattr(self, name, snapshot[name])
+        self.solvers.clear()
+
+    def run(self) -> None:
         problem, st, eps = self.problem, self.state, EVENT_RESOLUTION
         end = problem.schedule.end
         hard = problem.hard_times
-        hard = hard[(hard > t_start + eps) & (hard <= end + eps)]
+        hard = hard[(hard > self.t_start + eps) & (hard <= end + eps)]
         out = problem.schedule.output_times
-        self.frames = out[out > t_start + eps]
-        self.k_frame = 0
-        self._set_convection(t_start)
-        lost_air = from_plate = 0.0
-        t, h_target = float(t_start), float(h_first)
-        while t < end - eps:
+        self.frames = out[out > self.t_start + eps]
+        safe_point = self.observers.safe_point
+        while True:
+            t, h_target = self.t, self.h_target
+            if safe_point is not None:
+                safe_point(t)
+            if t >= end - eps:
+                break
             next_hard = float(hard[np.searchsorted(hard, t + eps, side="right")])
             h = next_hard - t if t + 1.5 * h_target >= next_hard else h_target
             ladder = h == h_target
             # factorise only steps that recur: not those of the growing ladder
             lost, gained = self._step(t, h, ladder and self._longest(t + h) <= h_target)
-            lost_air += lost
-            from_plate += gained
+            self.lost_air += lost
+            self.from_plate += gained
             t += h
             st.steps += 1
             if ladder:
                 grown = max(h_target, min(IMPLICIT_GROWTH * h_target, self._longest(t)))
                 if grown != h_target:
                     self.solvers.clear()  # shorter steps do not come back
-                h_target = grown
+                self.h_target = grown
+            self.t = t
             self._set_convection(t)
             if self.observers.progress is not None:
                 self.observers.progress(t)
-        st.lost_air += lost_air
-        st.from_plate += from_plate
+        st.lost_air += self.lost_air
+        st.from_plate += self.from_plate
 
     def _step(self, t: float, h: float, recurs: bool) -> tuple[float, float]:
         """One TR-BDF2 step from ``t``: frames inside it and the record; returns the energy

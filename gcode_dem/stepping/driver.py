@@ -1,16 +1,19 @@
 """Stepping a problem: pick the method, run the print, then the implicit cooldown.
 
-Every method is an object called as ``method(problem, observers, state)``: it steps
-``state`` from the first deposition and either reaches the end (returns None) or hands over
-to :class:`~gcode_dem.stepping.cooldown.Cooldown` (returns a
+Every method is an object called as ``method(problem, observers, state)``; it returns a
+:class:`Stepper`, whose ``run()`` steps ``state`` from the first deposition and either
+reaches the end (returns None) or hands over to
+:class:`~gcode_dem.stepping.cooldown.Cooldown` (returns a
 :class:`~gcode_dem.stepping.explicit.Handover`). A new integrator is one more entry in
-:data:`METHODS`.
+:data:`METHODS`. A :class:`Run` can be snapshotted at the steppers' safe points and
+resumed from the snapshot to the same result.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol
 
 from ..errors import ParameterError
 from ..network import Network
@@ -23,11 +26,23 @@ from .problem import Observers, Problem
 from .state import State
 
 
+class Stepper(Protocol):
+    """One run of a method: steps its state, and says where it is at a safe point."""
+
+    def run(self) -> Handover | None: ...
+
+    def snapshot(self) -> dict:
+        """Where the run is (at a safe point: ``Observers.safe_point``), for
+        :meth:`restore`; the state and records are snapshotted apart."""
+
+    def restore(self, snapshot: dict) -> None: ...
+
+
 @dataclass(frozen=True)
 class Method:
     """A stepping method and the fraction of the stability limit its default step is."""
 
-    run: Callable[[Problem, Observers, State], Handover | None]
+    run: Callable[[Problem, Observers, State], Stepper]
     stability_fraction: float
     #: used instead when the network radiates (the method is linear only)
     with_radiation: str | None = None
@@ -67,20 +82,54 @@ def method_of(problem: Problem) -> Method:
     return METHODS[method_name(problem)]
 
 
-def run(problem: Problem, observers: Observers) -> tuple[EnergyBalance, int]:
-    """Step ``problem`` from the first deposition to ``schedule.end``.
+class Run:
+    """One run of ``problem``: the method's stepper, then the implicit cooldown.
 
-    Returns
-    -------
-    EnergyBalance, int
-        The energy balance (tracked with the very fluxes of each step, so it closes to
-        round-off) and the number of steps taken.
+    :meth:`snapshot` (called from ``observers.safe_point``) returns what the run needs to
+    go on (state, stepper, phase; the records are the observers'); ``Run(problem,
+    observers, snapshot)`` goes on from it, to the same result as a run not interrupted.
     """
-    state = State(problem)
-    handover = method_of(problem).run(problem, observers, state)
-    if handover is not None:
-        Cooldown(problem, observers, state).run(handover.time, handover.first_step)
-    return state.energy(), state.steps
+
+    def __init__(self, problem: Problem, observers: Observers, snapshot: dict | None = None):
+        self.problem, self.observers = problem, observers
+        self.state = State(problem)
+        self.stepper = method_of(problem).run(problem, observers, self.state)
+        self.cooldown: Cooldown | None = None
+        if snapshot is not None:
+            self.state.restore(snapshot["state"])
+            if snapshot["phase"] == "cooldown":
+                self.cooldown = Cooldown(problem, observers, self.state)
+                self.cooldown.restore(snapshot["stepper"])
+            else:
+                self.stepper.restore(snapshot["stepper"])
+
+    def snapshot(self) -> dict:
+        """See the class docstring (copies: the run may go on)."""
+        import copy
+
+        current = self.cooldown if self.cooldown is not None else self.stepper
+        return {
+            "phase": "cooldown" if self.cooldown is not None else "print",
+            "state": self.state.snapshot(),
+            "stepper": copy.deepcopy(current.snapshot()),
+        }
+
+    def run(self) -> tuple[EnergyBalance, int]:
+        """Step to ``schedule.end``; returns the energy balance (tracked with the very
+        fluxes of each step, so it closes to round-off) and the number of steps taken."""
+        if self.cooldown is None:
+            handover = self.stepper.run()
+            if handover is not None:
+                self.cooldown = Cooldown(self.problem, self.observers, self.state)
+                self.cooldown.start(handover.time, handover.first_step)
+        if self.cooldown is not None:
+            self.cooldown.run()
+        return self.state.energy(), self.state.steps
+
+
+def run(problem: Problem, observers: Observers) -> tuple[EnergyBalance, int]:
+    """Step ``problem`` from the first deposition to ``schedule.end`` (see :class:`Run`)."""
+    return Run(problem, observers).run()
 
 
 def choose_time_step(

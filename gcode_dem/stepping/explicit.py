@@ -48,8 +48,8 @@ class Explicit:
     heun: bool
     implicit_cooldown: bool
 
-    def __call__(self, problem: Problem, observers: Observers, state: State) -> Handover | None:
-        return _ExplicitRun(self, problem, observers, state).run()
+    def __call__(self, problem: Problem, observers: Observers, state: State) -> _ExplicitRun:
+        return _ExplicitRun(self, problem, observers, state)
 
 
 class _ExplicitRun:
@@ -74,14 +74,24 @@ class _ExplicitRun:
         self.add_k = product_adder(self.K)
         # ((dt, slope), A T adder) of the augmented Euler step after the print
         self.cached: tuple[tuple[float, float], Callable] | None = None
+        self.k = 0  # the next event
+
+    def snapshot(self) -> dict:
+        return {"k": self.k}
+
+    def restore(self, snapshot: dict) -> None:
+        self.k, self.cached = int(snapshot["k"]), None
 
     def run(self) -> Handover | None:
         st, obs, problem = self.state, self.observers, self.problem
         sched, eps = problem.schedule, EVENT_RESOLUTION
         times, record = self.times, obs.record
         last_event = len(times) - 1
-        for k in range(len(times)):
+        for k in range(self.k, len(times)):
             t_k = times[k]
+            self.k = k
+            if obs.safe_point is not None:
+                obs.safe_point(float(t_k))
             if st.set_convection(float(t_k)):
                 self.cached = None
             a, b = int(self.group[k]), int(self.group[k + 1])

@@ -277,6 +277,7 @@ class _Multirate:
         self.prev_t: float | None = None
         self.prev_T = np.zeros(n)
         self.prev_quad: tuple | None = None  # the last macro step's slow quadratic
+        self.t, self.h_ladder = 0.0, self.macro  # where the run is, the pauses' step
 
     # ------------------------------------------------------------------ state
     def plate(self, t: float) -> float:
@@ -488,9 +489,10 @@ class _Multirate:
         progress = self.observers.progress
         macro = self.macro
         ladder_cap = max(macro, p.output_interval_cooling)
-        h_ladder = macro
-        t = 0.0
         while True:
+            t, h_ladder = self.t, self.h_ladder
+            if self.observers.safe_point is not None:
+                self.observers.safe_point(t)
             st.set_convection(t)
             b = int(np.searchsorted(self.dep_time, t + eps, side="right"))
             if b > st.na:
@@ -514,7 +516,7 @@ class _Multirate:
             at_t = st.T.copy()
             if n_next > first_recent:
                 self.macro_step(t, t1, first_recent, n_next)
-                h_ladder = macro
+                self.h_ladder = macro
             elif st.na == self.n and t >= sched.print_end:
                 # nothing fast any more and the network fixed: growing steps to the end
                 return Handover(t, macro)
@@ -528,9 +530,18 @@ class _Multirate:
                 grow = t1 - t == h_ladder
                 self.whole_step(t, t1 - t)
                 if grow:
-                    h_ladder = min(IMPLICIT_GROWTH * h_ladder, ladder_cap)
+                    self.h_ladder = min(IMPLICIT_GROWTH * h_ladder, ladder_cap)
             self.prev_t, self.prev_T = t, at_t
-            t = t1
+            self.t = t1
+
+    _RUN_STATE = ("t", "h_ladder", "prev_t", "prev_T", "prev_quad")
+
+    def snapshot(self) -> dict:
+        return {name: getattr(self, name) for name in self._RUN_STATE}
+
+    def restore(self, snapshot: dict) -> None:
+        for name in self._RUN_STATE:
+            setattr(self, name, snapshot[name])
 
 
 class Multirate:
@@ -538,5 +549,5 @@ class Multirate:
     to the implicit cooldown once nothing is fast any more. Radiation is not supported (it
     is not linear)."""
 
-    def __call__(self, problem: Problem, observers: Observers, state: State) -> Handover | None:
-        return _Multirate(problem, observers, state).run()
+    def __call__(self, problem: Problem, observers: Observers, state: State) -> _Multirate:
+        return _Multirate(problem, observers, state)

@@ -86,9 +86,14 @@ class Observers:
     macro_step : callable, optional
         Method ``"multirate"`` calls it with (fast-set size, deposited elements) at each
         macro step.
+    safe_point : callable, optional
+        Called with the simulated time wherever the run can be snapshotted and resumed
+        (:meth:`gcode_dem.stepping.driver.Run.snapshot`): before each event, macro step or
+        cooldown step. It may take a snapshot, and raise to stop the run.
     """
 
     sink: FrameSink
     record: ElementRecord | None = None
     progress: Callable[[float], None] | None = None
     macro_step: Callable[[int, int], None] | None = None
+    safe_point: Callable[[float], None] | None = None

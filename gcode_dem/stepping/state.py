@@ -93,6 +93,23 @@ class State:
         self.steps = 0
         self._deposition = Deposition(net)
 
+    #: what changes during a run (the rest is the problem's, rebuilt on resume)
+    _RUN_STATE = ("T", "w", "n_open", "diag", "gp", "hA", "h_conv", "na")
+    _RUN_STATE += ("deposited", "lost_air", "from_plate", "steps")
+
+    def snapshot(self) -> dict:
+        """The state of the run (copies), for :meth:`restore`."""
+        return {
+            name: np.copy(v) if isinstance(v := getattr(self, name), np.ndarray) else v
+            for name in self._RUN_STATE
+        }
+
+    def restore(self, snapshot: dict) -> None:
+        """Continue from a :meth:`snapshot` of a run of the same problem."""
+        for name in self._RUN_STATE:
+            value = snapshot[name]
+            setattr(self, name, np.copy(value) if isinstance(value, np.ndarray) else value)
+
     def deposit(self, b: int) -> np.ndarray:
         """Deposit elements ``na..b-1`` at their temperature; return the elements whose
         conductances changed (the new ones and their earlier neighbours)."""
