@@ -289,19 +289,74 @@ def save(ds: xr.Dataset, path: str | Path) -> Path:
 
 def open_result(path: str | Path) -> xr.Dataset:
     """Open a saved result lazily: nothing is read until used; with dask installed, as
-    dask arrays in the file's chunks (so results larger than memory can be reduced)."""
+    dask arrays in the file's chunks (so results larger than memory can be reduced).
+
+    If ``path`` does not exist but a run writing it left a checkpoint
+    (``path.partial``, :mod:`gcode_dem.checkpoint`), the frames and records up to that
+    checkpoint, marked ``complete = 0`` with ``simulated_time`` the time reached.
+    """
     import importlib.util
 
     import xarray as xr
 
+    from .checkpoint import CHECKPOINT, partial_dir
+
     path = Path(path)
     if not path.is_file():
+        if (partial_dir(path) / CHECKPOINT).is_file():
+            return open_partial(path)
         raise GcodeDemError(f"{path}: no such result file")
     chunks = {} if importlib.util.find_spec("dask") is not None else None
     try:
         return xr.open_dataset(path, engine="netcdf4", chunks=chunks)
     except (OSError, ValueError) as exc:
         raise GcodeDemError(f"{path}: not a gcode-dem NetCDF result ({exc})") from None
+
+
+def open_partial(path: str | Path) -> xr.Dataset:
+    """The partial result of a run writing ``path`` that has not ended (see
+    :func:`open_result`); frames memory-mapped."""
+    import xarray as xr
+
+    from .checkpoint import FRAMES, SKELETON, load_checkpoint, partial_dir, read_frames
+
+    directory = partial_dir(path)
+    saved = load_checkpoint(directory)
+    if saved is None:
+        raise GcodeDemError(f"{path}: no such result file, and no checkpoint in {directory}")
+    try:
+        with xr.open_dataset(directory / SKELETON, engine="netcdf4") as skeleton:
+            ds = skeleton.load()
+    except (OSError, ValueError) as exc:
+        raise GcodeDemError(f"{directory / SKELETON}: unreadable ({exc})") from None
+    n, count = ds.sizes["element"], int(saved["frames"])
+    dtype = np.float32 if int(ds.attrs.get("output_float32", 0)) else np.float64
+    frames = read_frames(directory / FRAMES, n, dtype, count)
+    ds = ds.drop_vars(["temperature", "plate_temperature", "time"])
+    ds = ds.assign_coords(time=("time", np.asarray(saved["times"])[:count], TIME_ATTRS))
+    ds["temperature"] = (("time", "element"), frames, dict(TEMPERATURE_ATTRS))
+    ds["plate_temperature"] = ("time", np.asarray(saved["plates"])[:count], dict(PLATE_ATTRS))
+    record = saved["record"]
+    fields = record_vars(record)
+    if "contact" in ds.dims:
+        fields.update(bond_vars(record.contacts, ds.sizes["contact"]))
+    for name, (values, units, long_name) in fields.items():
+        ds[name] = (ds[name].dims, np.asarray(values), {"units": units, "long_name": long_name})
+    ds.attrs.update({"complete": 0, "simulated_time": float(saved["time"])})
+    ds.attrs["simulated_time_units"] = "s"
+    return ds
+
+
+def write_skeleton(path: Path, model: Any, record: Any) -> None:
+    """The result without frames, energies or bond results (a partial result's frame:
+    :func:`open_partial`). (The contact record is not asked for its results: that would
+    reorder the rows it follows during a run.)"""
+    from .stepping import EnergyBalance
+
+    nan = float("nan")
+    attrs = result_attrs(model, EnergyBalance(nan, nan, nan, nan), 0, nan)
+    sink = NetCDFSink(path, element_coords(model), float32=model.params.output_float32)
+    sink.finish(element_vars(model, record), attrs, contact_vars(model, None))
 
 
 # --------------------------------------------------------------------------- schema
@@ -332,6 +387,18 @@ def element_coords(model: Any) -> Fields:
 def element_vars(model: Any, record: Any) -> Fields:
     """Per-element results: an :class:`~gcode_dem.records.ElementRecord`'s, plate contact."""
     return {
+        **record_vars(record),
+        "plate_contact": (
+            model.contacts.plate.astype(np.int8),
+            "1",
+            "1 where the element's down face lies on the build plate",
+        ),
+    }
+
+
+def record_vars(record: Any) -> Fields:
+    """What an :class:`~gcode_dem.records.ElementRecord` followed, per element."""
+    return {
         "time_above_tg": (
             record.time_above_tg,
             "s",
@@ -347,11 +414,6 @@ def element_vars(model: Any, record: Any) -> Fields:
             "K",
             "peak temperature when reheated by later deposits (NaN: never reheated)",
         ),
-        "plate_contact": (
-            model.contacts.plate.astype(np.int8),
-            "1",
-            "1 where the element's down face lies on the build plate",
-        ),
     }
 
 
@@ -361,12 +423,6 @@ def contact_vars(model: Any, bonds: Any) -> Fields:
     c = model.contacts
     kinds = np.array(KINDS, dtype=object)[c.kind.astype(np.int64)]
     faces = np.array(FACES, dtype=object)
-    if bonds is None:  # track_bonds off: not followed
-        nan = np.full(len(c), np.nan)
-        r = {"peak": nan, "time_above": nan, "time_to_last_below": nan, "healing": nan}
-    else:
-        r = bonds.results()
-    threshold = "the bonding threshold (attribute bond_threshold)"
     return {
         "contact_first": (c.first.astype(np.int64), "1", "earlier element of the contact"),
         "contact_second": (c.second.astype(np.int64), "1", "later element of the contact"),
@@ -378,6 +434,19 @@ def contact_vars(model: Any, bonds: Any) -> Fields:
             "s",
             "time the contact formed (deposition of the later element)",
         ),
+        **bond_vars(bonds, len(c)),
+    }
+
+
+def bond_vars(bonds: Any, m: int) -> Fields:
+    """A :class:`~gcode_dem.records.ContactRecord`'s results per contact (NaN without)."""
+    if bonds is None:  # track_bonds off: not followed
+        nan = np.full(m, np.nan)
+        r = {"peak": nan, "time_above": nan, "time_to_last_below": nan, "healing": nan}
+    else:
+        r = bonds.results()
+    threshold = "the bonding threshold (attribute bond_threshold)"
+    return {
         "contact_peak_temperature": (r["peak"], "K", "peak interface temperature"),
         "contact_bond_time": (r["time_above"], "s", f"time of the interface above {threshold}"),
         "contact_time_to_last_below": (
@@ -426,6 +495,7 @@ def result_attrs(model: Any, energy: Any, steps: int, wall: float) -> dict:
             "bond_threshold": model.params.bond_threshold(),
             "bond_threshold_units": "K",
             "warnings": "; ".join(model.toolpath.warnings),
+            "complete": 1,  # 0: a partial result of a run that has not ended (open_result)
         }
     )
     attrs["method"] = method_name(model.problem)  # (what ran: radiation needs heun+trbdf2)

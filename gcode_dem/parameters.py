@@ -247,6 +247,9 @@ class Parameters:
     """Store temperatures as float32 in NetCDF files (half the size, 0.03 mK resolution)."""
     output_complevel: int = param(4, "1", Check("integer", low=0.0, high=9.0))
     """zlib compression level of NetCDF output, 0 (none) to 9."""
+    checkpoint_interval: float = param(60.0, "s", NON_NEGATIVE)
+    """Wall time between checkpoints of a run written to a file, s (kept beside it in
+    ``OUTPUT.partial`` until it ends; docs/reliability.md). 0: none."""
 
     def __post_init__(self) -> None:
         self.validate()

@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import math
 import time as _time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
@@ -16,7 +18,7 @@ import numpy as np
 
 from .contacts import Contacts, find_contacts
 from .elements import Elements, place_elements
-from .errors import GcodeDemError
+from .errors import GcodeDemError, OutputError
 from .network import Network, build_network
 from .parameters import FRAME_SPACING_COOLING, FRAME_SPACING_PRINTING, Parameters
 from .records import REHEAT_TOLERANCE, ContactRecord, ElementRecord
@@ -29,7 +31,7 @@ from .stepping import (
     make_schedule,
     run,
 )
-from .stepping.driver import resolve_method
+from .stepping.driver import Run, resolve_method
 from .toolpath import Toolpath, check_toolpath
 
 if TYPE_CHECKING:
@@ -159,6 +161,7 @@ def simulate(
     *,
     progress: Callable[[float], None] | None = None,
     output: str | Path | None = None,
+    resume: bool = False,
 ) -> xr.Dataset:
     """Simulate the thermal history of a print.
 
@@ -172,7 +175,13 @@ def simulate(
     progress : callable, optional
         Called with the simulated time (s) after each event.
     output : path, optional
-        Stream the result to this NetCDF file and return it opened lazily.
+        Stream the result to this NetCDF file and return it opened lazily. While it runs,
+        checkpoints every ``params.checkpoint_interval`` s of wall time beside it (in
+        ``output + ".partial"``; :func:`gcode_dem.open_result` reads them as a partial
+        result).
+    resume : bool
+        Go on from the last checkpoint of a run writing ``output`` (see
+        :func:`run_to_file`).
 
     Returns
     -------
@@ -188,13 +197,14 @@ def simulate(
 
         source = read_gcode(source, params)
     model = build_model(source, params)
-    return run_model(model, progress=progress, output=output)
+    return run_model(model, progress=progress, output=output, resume=resume)
 
 
 def run_model(
     model: Model,
     progress: Callable[[float], None] | None = None,
     output: str | Path | None = None,
+    resume: bool = False,
 ) -> xr.Dataset:
     """Step a built model and return its Dataset.
 
@@ -205,7 +215,9 @@ def run_model(
     from . import dataset as schema
 
     if output is not None:
-        return schema.open_result(run_to_file(model, output, progress).path)
+        return schema.open_result(run_to_file(model, output, progress, resume=resume).path)
+    if resume:
+        raise GcodeDemError("resume needs the output file whose checkpoint to go on from")
     sink = schema.MemorySink((len(model.schedule.output_times), len(model.elements)))
     attrs, element_vars, contact_vars = _step(model, sink, progress)
     coords = schema.element_coords(model)
@@ -235,9 +247,52 @@ class _Watch:
 
 
 def run_to_file(
-    model: Model, output: str | Path, progress: Callable[[float], None] | None = None
+    model: Model,
+    output: str | Path,
+    progress: Callable[[float], None] | None = None,
+    *,
+    resume: bool = False,
+    log: TextIO | None = None,
 ) -> FileResult:
-    """Step a built model, streaming its result to the NetCDF file ``output``."""
+    """Step a built model, streaming its result to the NetCDF file ``output``.
+
+    With ``checkpoint_interval > 0`` the run keeps checkpoints and its frames beside
+    ``output`` until it ends (:mod:`gcode_dem.checkpoint`); ``resume`` goes on from the
+    last one (refused if it is of another input or other parameters; without one, the
+    run starts from the beginning, with a warning). ``log``: a plain progress line every
+    :data:`LOG_EVERY` seconds of wall time to this stream.
+    """
+    from . import checkpoint as ck
+
+    output = Path(output)
+    if output.is_dir():
+        raise OutputError(f"{output}: is a directory")
+    if not output.parent.is_dir():
+        raise OutputError(f"{output}: directory {output.parent} does not exist")
+    saved = None
+    if resume:
+        directory = ck.partial_dir(output)
+        saved = ck.load_checkpoint(directory)
+        if saved is None:
+            warnings.warn(
+                f"{output}: no checkpoint to resume in {directory}; starting from the beginning",
+                stacklevel=2,
+            )
+        else:
+            ck.check_fingerprint(saved["fingerprint"], ck.fingerprint(model), directory)
+    if saved is None:
+        ck.remove_partial(output)  # what a dead run of the same output left
+    if log is not None:
+        progress = _ProgressLog(model, log, progress, saved)
+    if model.params.checkpoint_interval == 0 and saved is None:
+        return _run_streaming(model, output, progress)
+    return _Checkpointed(model, output, progress, saved).run()
+
+
+def _run_streaming(
+    model: Model, output: Path, progress: Callable[[float], None] | None
+) -> FileResult:
+    """Frames straight into the NetCDF file (no checkpoints)."""
     from . import dataset as schema
 
     p = model.params
@@ -246,7 +301,12 @@ def run_to_file(
     )
     watch = _Watch(sink, model.schedule.print_end)
     try:
-        attrs, element_vars, contact_vars = _step(model, watch, progress)
+        record = _records(model)
+        start = _time.perf_counter()
+        energy, steps = run(model.problem, Observers(watch, record, progress))
+        attrs = schema.result_attrs(model, energy, steps, _time.perf_counter() - start)
+        element_vars = schema.element_vars(model, record)
+        contact_vars = schema.contact_vars(model, record.contacts)
     except BaseException as exc:
         sink.abort(exc)
         raise
@@ -254,11 +314,155 @@ def run_to_file(
     return FileResult(path, attrs, watch.frame)
 
 
-def _step(model: Model, sink, progress):  # noqa: ANN001, ANN202
-    """Run the stepper with the records; returns the result's attributes, per-element and
-    per-contact variables."""
-    from . import dataset as schema
+class _Checkpointed:
+    """A run writing ``output`` with checkpoints (see :func:`run_to_file`)."""
 
+    def __init__(self, model: Model, output: Path, progress, saved: dict | None):  # noqa: ANN001
+        from . import checkpoint as ck
+        from . import dataset as schema
+
+        self.model, self.output, self.saved = model, output, saved
+        self.directory = directory = ck.partial_dir(output)
+        p = model.params
+        try:
+            directory.mkdir(exist_ok=True)
+            self.frames = ck.FrameFile(
+                directory / ck.FRAMES,
+                len(model.elements),
+                np.float32 if p.output_float32 else np.float64,
+                *((saved["frames"], list(saved["times"]), list(saved["plates"])) if saved else ()),
+            )
+        except OSError as exc:
+            raise ck.output_error(output, exc, None) from None
+        self.record = saved["record"] if saved else _records(model)
+        self.wall_before = saved["wall"] if saved else 0.0
+        self.observers = Observers(self.frames, self.record, progress)
+        self.done = saved.get("done") if saved else None
+        self.fingerprint = ck.fingerprint(model)
+        self.checkpointer = ck.Checkpointer(
+            directory,
+            p.checkpoint_interval or math.inf,
+            self.frames,
+            self._payload,
+            lambda: schema.write_skeleton(directory / ck.SKELETON, model, self.record),
+            saved_before=saved is not None,
+        )
+        self.observers.safe_point = self.checkpointer.safe_point
+        if progress is not None and hasattr(progress, "checkpointer"):
+            progress.checkpointer = self.checkpointer
+        self.stepping = None
+        if self.done is None:
+            self.stepping = Run(model.problem, self.observers, saved["run"] if saved else None)
+        self._start = _time.perf_counter()
+
+    def _payload(self) -> dict:
+        wall = self.wall_before + _time.perf_counter() - self._start
+        state = {"run": self.stepping.snapshot()} if self.done is None else {"done": self.done}
+        return {"fingerprint": self.fingerprint, "record": self.record, "wall": wall, **state}
+
+    def run(self) -> FileResult:
+        from . import checkpoint as ck
+
+        cp = self.checkpointer
+        try:
+            if self.done is None:
+                with cp.signals():
+                    energy, steps = self.stepping.run()
+                wall = self.wall_before + _time.perf_counter() - self._start
+                self.done = {"energy": energy, "steps": steps, "wall": wall}
+                if cp.saved:  # a kill while writing the result below loses no stepping
+                    cp.save(self.model.schedule.end)
+            return self._finish()
+        except OSError as exc:
+            self.frames.close()
+            if isinstance(exc, GcodeDemError):
+                raise
+            raise ck.output_error(self.output, exc, cp.last_time or self._saved_time()) from None
+        except BaseException:
+            self.frames.close()
+            if not cp.saved:
+                ck.remove_partial(self.output)
+            raise
+
+    def _saved_time(self) -> float | None:
+        return None if self.saved is None else float(self.saved["time"])
+
+    def _finish(self) -> FileResult:
+        """The frames and records into ``output``; the partial directory removed."""
+        import shutil
+
+        from . import dataset as schema
+
+        model, p, done = self.model, self.model.params, self.done
+        attrs = schema.result_attrs(model, done["energy"], done["steps"], done["wall"])
+        frames = self.frames.frames()
+        times = np.asarray(self.frames.times)
+        sink = schema.NetCDFSink(
+            self.output,
+            schema.element_coords(model),
+            float32=p.output_float32,
+            complevel=p.output_complevel,
+        )
+        try:
+            for k, (t, plate) in enumerate(zip(times, self.frames.plates, strict=True)):
+                sink.write(float(t), frames[k], plate)
+            element_vars = schema.element_vars(model, self.record)
+            contact_vars = schema.contact_vars(model, self.record.contacts)
+        except BaseException as exc:
+            sink.abort(exc)
+            raise
+        path = sink.finish(element_vars, attrs, contact_vars)
+        k = int(np.argmin(np.abs(times - model.schedule.print_end))) if len(times) else 0
+        at_end = np.array(frames[k]) if len(times) else np.empty(0)
+        del frames
+        self.frames.close()
+        shutil.rmtree(self.directory, ignore_errors=True)
+        return FileResult(path, attrs, at_end)
+
+
+#: Wall time between two lines of a progress log, s.
+LOG_EVERY = 30.0
+
+
+class _ProgressLog:
+    """A plain line every :data:`LOG_EVERY` s of wall time (where no progress bar shows:
+    batch jobs, clusters, CI): simulated time, elements deposited, wall time, estimated
+    time left, last checkpoint."""
+
+    def __init__(self, model: Model, stream: TextIO, then, saved: dict | None):  # noqa: ANN001
+        self.model, self.stream, self.then = model, stream, then
+        self.checkpointer = None  # set by the run, if it checkpoints
+        self.start = _time.perf_counter()
+        self.t0 = float(saved["time"]) if saved else 0.0
+        self.next = self.start + LOG_EVERY
+
+    def __call__(self, t: float) -> None:
+        if self.then is not None:
+            self.then(t)
+        now = _time.perf_counter()
+        if now < self.next:
+            return
+        self.next = now + LOG_EVERY
+        end, wall = float(self.model.schedule.end), now - self.start
+        done = int(np.searchsorted(self.model.deposition_time, t, side="right"))
+        left = wall * (end - t) / (t - self.t0) if t > self.t0 else math.nan
+        cp = self.checkpointer
+        last = (
+            "none yet"
+            if cp is None or cp.last_time is None
+            else f"at t = {cp.last_time:.1f} s in {cp.directory}"
+        )
+        print(
+            f"gcode-dem: t = {t:.1f} of {end:.1f} s simulated, {done} of "
+            f"{len(self.model.elements)} elements deposited, wall {wall:.0f} s, about "
+            f"{left:.0f} s left (at the rate so far), last checkpoint {last}",
+            file=self.stream,
+            flush=True,
+        )
+
+
+def _records(model: Model) -> ElementRecord:
+    """The element record (with the contacts' one when bonds are followed)."""
     p, c = model.params, model.contacts
     bonds = (
         ContactRecord(
@@ -267,11 +471,19 @@ def _step(model: Model, sink, progress):  # noqa: ANN001, ANN202
         if p.track_bonds
         else None
     )
-    record = ElementRecord(
+    return ElementRecord(
         len(model.elements), p.glass_transition_temperature, REHEAT_TOLERANCE, bonds
     )
+
+
+def _step(model: Model, sink, progress):  # noqa: ANN001, ANN202
+    """Run the stepper with the records; returns the result's attributes, per-element and
+    per-contact variables."""
+    from . import dataset as schema
+
+    record = _records(model)
     start = _time.perf_counter()
     energy, steps = run(model.problem, Observers(sink, record, progress))
     wall = _time.perf_counter() - start
     attrs = schema.result_attrs(model, energy, steps, wall)
-    return attrs, schema.element_vars(model, record), schema.contact_vars(model, bonds)
+    return attrs, schema.element_vars(model, record), schema.contact_vars(model, record.contacts)
