@@ -28,6 +28,10 @@ def atomic_path(path: Path) -> Iterator[Path]:
         raise OutputError(f"{path}: cannot write here ({exc.strerror})") from None
     os.close(fd)
     tmp_path = Path(tmp)
+    umask = os.umask(0)  # (mkstemp makes it private; the result is as any file the user writes)
+    os.umask(umask)
+    with contextlib.suppress(OSError):
+        tmp_path.chmod(0o666 & ~umask)
     try:
         yield tmp_path
         os.replace(tmp_path, path)

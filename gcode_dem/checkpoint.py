@@ -63,12 +63,13 @@ class Interrupted(KeyboardInterrupt):
 
 # --------------------------------------------------------------------------- identity
 def fingerprint(model: Any) -> dict:
-    """What a checkpoint belongs to: the input (a hash of the toolpath's contents), the
-    effective parameters, the version of gcode-dem."""
+    """What a checkpoint belongs to: the input (a hash of the toolpath's contents; its
+    metadata, the slicer's and our time estimates, changes nothing the effective parameters
+    do not show), the effective parameters, the version of gcode-dem."""
     digest = hashlib.sha256()
     tp = model.toolpath
     for f in fields(tp):
-        if f.name in ("source", "warnings"):
+        if f.name in ("source", "warnings", "metadata"):
             continue
         value = getattr(tp, f.name)
         digest.update(f.name.encode())
@@ -97,12 +98,6 @@ def check_fingerprint(saved: dict, now: dict, directory: Path) -> None:
         raise GcodeDemError(
             f"{where}: written by gcode-dem {saved['version']}, this is {now['version']}"
         )
-    if saved["input"] != now["input"]:
-        raise GcodeDemError(
-            f"{where}: it is of another input ({saved['source'] or 'a toolpath'}, "
-            f"sha256 {saved['input'][:12]}; now {now['source'] or 'a toolpath'}, "
-            f"sha256 {now['input'][:12]})"
-        )
     changed = [
         f"{name}={saved['params'].get(name)!r} (now {value!r})"
         for name, value in now["params"].items()
@@ -110,6 +105,12 @@ def check_fingerprint(saved: dict, now: dict, directory: Path) -> None:
     ]
     if changed:
         raise GcodeDemError(f"{where}: it was made with other parameters: {', '.join(changed)}")
+    if saved["input"] != now["input"]:
+        raise GcodeDemError(
+            f"{where}: it is of another input ({saved['source'] or 'a toolpath'}, "
+            f"sha256 {saved['input'][:12]}; now {now['source'] or 'a toolpath'}, "
+            f"sha256 {now['input'][:12]})"
+        )
 
 
 # --------------------------------------------------------------------------- frames

@@ -7,9 +7,12 @@ status 2; no traceback.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import shlex
 import sys
 import time
-from collections.abc import Sequence
+import warnings
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 from ._version import __version__
@@ -50,6 +53,16 @@ def _shared_options(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _run_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="go on from the last checkpoint of an interrupted run writing the same output "
+        "(kept in OUT.nc.partial; checkpoints every checkpoint_interval = 60 s of wall time)",
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress bar or progress lines")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="gcode-dem",
@@ -71,6 +84,7 @@ def build_parser() -> argparse.ArgumentParser:
     rect.add_argument("--columns", type=int, help="columns: elements per line of even layers")
     rect.add_argument("-o", "--output", required=True, metavar="OUT.nc", help="NetCDF result")
     rect.add_argument("--gcode", metavar="PART.gcode", help="also write the toolpath as G-code")
+    _run_options(rect)
     _shared_options(rect)
 
     simulate = sub.add_parser(
@@ -81,7 +95,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     simulate.add_argument("gcode", metavar="PART.gcode")
     simulate.add_argument("-o", "--output", required=True, metavar="OUT.nc", help="NetCDF result")
-    simulate.add_argument("--quiet", action="store_true", help="no progress bar")
+    _run_options(simulate)
     _shared_options(simulate)
 
     inspect = sub.add_parser(
@@ -160,7 +174,9 @@ def _cmd_rectangle(args: argparse.Namespace) -> int:
     if args.gcode:
         write_gcode(toolpath, args.gcode, params)
     model = build_model(toolpath, params)
-    result = run_to_file(model, args.output)  # (the summary needs no xarray)
+    with _progress(args, model) as (progress, log):
+        # (the summary needs no xarray)
+        result = run_to_file(model, args.output, progress, resume=args.resume, log=log)
     wall = time.perf_counter() - start
     a, at_end = result.attrs, result.print_end_frame
     print(
@@ -182,29 +198,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     toolpath, report = read_gcode_report(args.gcode, params)
     read_wall = time.perf_counter() - start
     model = build_model(toolpath, params)
-    bar = None
-    progress = None
-    if not args.quiet and sys.stderr.isatty():
-        from tqdm import tqdm
-
-        end = float(model.schedule.end)
-        bar = tqdm(
-            total=round(end, 1),
-            unit="s sim",
-            desc="simulating",
-            mininterval=0.5,
-            delay=1.0,
-            file=sys.stderr,
-        )
-
-        def progress(t: float) -> None:
-            bar.update(round(t, 1) - bar.n)
-
-    try:
-        a = run_to_file(model, args.output, progress).attrs
-    finally:
-        if bar is not None:
-            bar.close()
+    with _progress(args, model) as (progress, log):
+        a = run_to_file(model, args.output, progress, resume=args.resume, log=log).attrs
     wall = time.perf_counter() - start
     ignored = ", ".join(f"{k} x{v}" for k, v in sorted(report.ignored.items())) or "none"
     print(
@@ -221,6 +216,33 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         f"energy balance error {a['energy_balance_relative_error']:.1e} -> {args.output}"
     )
     return 0
+
+
+@contextlib.contextmanager
+def _progress(args: argparse.Namespace, model) -> Iterator[tuple]:  # noqa: ANN001 - a Model
+    """A progress bar on a terminal; elsewhere (batch jobs, clusters, CI) a plain line
+    every 30 s on stderr; nothing with ``--quiet``."""
+    if args.quiet:
+        yield None, None
+        return
+    if not sys.stderr.isatty():
+        yield None, sys.stderr
+        return
+    from tqdm import tqdm
+
+    end = float(model.schedule.end)
+    bar = tqdm(
+        total=round(end, 1),
+        unit="s sim",
+        desc="simulating",
+        mininterval=0.5,
+        delay=1.0,
+        file=sys.stderr,
+    )
+    try:
+        yield (lambda t: bar.update(round(t, 1) - bar.n)), None
+    finally:
+        bar.close()
 
 
 def _fmt_time(seconds: float | None) -> str:
@@ -306,6 +328,7 @@ def _cmd_bonds(args: argparse.Namespace) -> int:
     if args.weakest < 0:
         raise GcodeDemError("--weakest must not be negative")
     with open_result(args.result) as ds:
+        _say_if_partial(args.result, ds)
         if "contact_bond_time" not in ds:
             raise GcodeDemError(f"{args.result}: no bond results (written by an older gcode-dem?)")
         if ds.attrs.get("track_bonds", 1) in (0, "false", False):
@@ -389,11 +412,22 @@ def _write_bonds_csv(path: Path, s: dict) -> None:
         raise OutputError(f"{path}: cannot write ({exc.strerror or exc})") from None
 
 
+def _say_if_partial(path: str, ds) -> None:  # noqa: ANN001 - an xarray Dataset
+    if int(ds.attrs.get("complete", 1)) == 0:
+        reached, end = ds.attrs["simulated_time"], ds.attrs["end_time"]
+        print(
+            f"gcode-dem: {path} is a partial result: the run has not ended; frames up to its "
+            f"last checkpoint, t = {reached:.1f} of {end:.1f} s (go on with --resume)",
+            file=sys.stderr,
+        )
+
+
 def _cmd_plot(args: argparse.Namespace) -> int:
     from .dataset import open_result
     from .plotting import plot_result
 
     with open_result(args.result) as ds:
+        _say_if_partial(args.result, ds)
         paths = plot_result(ds, Path(args.output))
     print(f"wrote {len(paths)} figures to {args.output}: " + ", ".join(p.name for p in paths))
     return 0
@@ -409,11 +443,26 @@ def main(argv: Sequence[str] | None = None) -> int:
         "bonds": _cmd_bonds,
         "plot": _cmd_plot,
     }
+    from .checkpoint import Interrupted
+
+    def show(message, category, filename, lineno, file=None, line=None):  # noqa: ANN001, ANN202
+        print(f"gcode-dem: warning: {message}", file=sys.stderr)
+
+    warnings.showwarning = show
     try:
         return handlers[args.command](args)
     except GcodeDemError as exc:
         print(f"gcode-dem: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except Interrupted as exc:
+        words = list(sys.argv[1:] if argv is None else argv)
+        again = shlex.join(["gcode-dem", *words, *([] if "--resume" in words else ["--resume"])])
+        print(
+            f"gcode-dem: interrupted ({exc}); checkpoint written to {exc.directory}; "
+            f"go on with: {again}",
+            file=sys.stderr,
+        )
+        return exc.exit_status
     except KeyboardInterrupt:
         print("gcode-dem: interrupted; no output written", file=sys.stderr)
         return 130

@@ -373,15 +373,13 @@ class _Checkpointed:
                 if cp.saved:  # a kill while writing the result below loses no stepping
                     cp.save(self.model.schedule.end)
             return self._finish()
-        except OSError as exc:
-            self.frames.close()
-            if isinstance(exc, GcodeDemError):
-                raise
-            raise ck.output_error(self.output, exc, cp.last_time or self._saved_time()) from None
-        except BaseException:
+        except BaseException as exc:
             self.frames.close()
             if not cp.saved:
                 ck.remove_partial(self.output)
+            if isinstance(exc, OSError) and not isinstance(exc, GcodeDemError):
+                saved = cp.last_time if cp.last_time is not None else self._saved_time()
+                raise ck.output_error(self.output, exc, saved if cp.saved else None) from None
             raise
 
     def _saved_time(self) -> float | None:
