@@ -151,12 +151,15 @@ class FrameFile:
         with contextlib.suppress(OSError):
             self._file.close()
 
-    def frames(self, count: int | None = None) -> np.ndarray:
-        """The first ``count`` frames (all by default), memory-mapped: (frames, n)."""
+    def blocks(self, rows: int) -> Iterator[np.ndarray]:
+        """All frames, read ``rows`` at a time (read, not mapped: the pages of a big run
+        would count in the process's memory)."""
         self._file.flush()
-        return read_frames(
-            self.path, self.n, self.dtype, len(self.times) if count is None else count
-        )
+        size = self.n * self.dtype.itemsize
+        with open(self.path, "rb") as f:
+            for lo in range(0, len(self.times), rows):
+                k = min(rows, len(self.times) - lo)
+                yield np.frombuffer(f.read(k * size), self.dtype).reshape(k, self.n)
 
 
 def read_frames(path: Path, n: int, dtype: Any, count: int) -> np.ndarray:

@@ -105,7 +105,9 @@ class NetCDFSink:
         n = len(next(iter(element_coords.values()))[0])
         dtype = np.float32 if float32 else np.float64
         self._dtype = dtype
-        self._rows = max(1, min(256, self.CHUNK_BYTES // max(1, n * np.dtype(dtype).itemsize)))
+        self.rows = self._rows = max(
+            1, min(256, self.CHUNK_BYTES // max(1, n * np.dtype(dtype).itemsize))
+        )  # frames per chunk
         try:
             nc = netCDF4.Dataset(self._tmp, "w", format="NETCDF4")
         except OSError as exc:

@@ -393,8 +393,9 @@ class _Checkpointed:
 
         model, p, done = self.model, self.model.params, self.done
         attrs = schema.result_attrs(model, done["energy"], done["steps"], done["wall"])
-        frames = self.frames.frames()
         times = np.asarray(self.frames.times)
+        k_end = int(np.argmin(np.abs(times - model.schedule.print_end))) if len(times) else -1
+        at_end = np.empty(0)
         sink = schema.NetCDFSink(
             self.output,
             schema.element_coords(model),
@@ -402,17 +403,19 @@ class _Checkpointed:
             complevel=p.output_complevel,
         )
         try:
-            for k, (t, plate) in enumerate(zip(times, self.frames.plates, strict=True)):
-                sink.write(float(t), frames[k], plate)
+            k = 0
+            for block in self.frames.blocks(sink.rows):
+                for frame in block:
+                    sink.write(float(times[k]), frame, self.frames.plates[k])
+                    if k == k_end:
+                        at_end = np.array(frame)
+                    k += 1
             element_vars = schema.element_vars(model, self.record)
             contact_vars = schema.contact_vars(model, self.record.contacts)
         except BaseException as exc:
             sink.abort(exc)
             raise
         path = sink.finish(element_vars, attrs, contact_vars)
-        k = int(np.argmin(np.abs(times - model.schedule.print_end))) if len(times) else 0
-        at_end = np.array(frames[k]) if len(times) else np.empty(0)
-        del frames
         self.frames.close()
         shutil.rmtree(self.directory, ignore_errors=True)
         return FileResult(path, attrs, at_end)

@@ -438,3 +438,56 @@ def test_state_lines_between_moves_change_no_geometry(ms, relative_e, relative_x
     k0 = int(np.flatnonzero(np.array([m[0] and m[3] > 0 for m in ms]) & moved)[0])
     hot = any(k % 5 == 4 for k in range(k0))
     assert b.metadata["plate_temperature_K"] == pytest.approx(338.15 if hot else 333.15)
+
+
+LAYERS = "".join(
+    f"G1 Z{0.2 * k:.1f} F600\nG1 X0 Y{k} F1200\nG1 X20 E0.7\nG1 Y{k + 0.4}\nG1 X0 E0.7\n"
+    for k in range(1, 6)
+)
+
+
+@pytest.mark.parametrize(
+    ("line", "needle"),
+    [
+        ("M104 S9999", "nozzle temperature 9999 degC: no printer reaches it"),
+        ("M109 S-300", "nozzle temperature -300 degC"),
+        ("M140 S-40", "plate temperature -40 degC: no printer reaches it"),
+        ("M190 S450", "plate temperature 450 degC"),
+        ("G1 X5 F0", "feed rate F0: zero or negative"),
+        ("G0 X5 F-100", "feed rate F-100"),
+    ],
+)
+def test_values_no_printer_reaches_are_errors_with_their_line(line, needle):
+    with pytest.raises(gd.GcodeError) as info:
+        read("M83\nG1 X0 Y0 F600\n" + line + "\n" + LAYERS + END)
+    message = str(info.value)
+    assert message.startswith("<stream>:3:") and needle in message and line in message
+
+
+def test_values_a_printer_could_reach_but_a_slicer_would_not_are_warnings():
+    # a nozzle below Tg, an extrusion at Z = 10 mm over 0.2 mm layers, E50 over 2 mm
+    text = "M83\nM104 S45\n" + LAYERS + "G1 Z10 F600\nG1 X4 E0.2\nG1 Z1.2\nG1 X2 E50\n" + END
+    tp, report = read(text)
+    warnings = "\n".join(tp.warnings)
+    assert report.warnings == list(tp.warnings)
+    assert "line 2: nozzle at 45 degC, below the glass transition" in warnings
+    assert "layer 7 at Z = 10 mm is 8.8 mm above the level below it" in warnings
+    assert "1 extrusion move(s) lay more than 20 layer heights squared" in warnings
+    assert "line 31:" in warnings  # the E50 move
+    # and they reach the result and `inspect`
+    ds = gd.simulate(tp, gd.Parameters(cooldown=5))
+    assert "E in the wrong units" in ds.attrs["warnings"]
+
+
+def test_the_corpus_is_plausible():
+    """None of the real slicer files trips a plausibility warning."""
+    from conftest import CORPUS_FILES
+
+    if not CORPUS_FILES:
+        pytest.skip("corpus not beside the clone")
+    for path in CORPUS_FILES:
+        _, report = read_gcode_report(path)
+        odd = [
+            w for w in report.warnings if "degC" in w or "above the level" in w or "squared" in w
+        ]
+        assert not odd, (path.name, odd)

@@ -28,6 +28,7 @@ from .codes import (
 )
 from .layers import layers_of
 from .modal import Walk, walk
+from .plausible import check_extrusion, check_layers, check_settings
 from .source import GcodeError, check_text, line_text, load
 from .timing import header_time, trapezoid_times
 from .tokens import Tokens, tokenise
@@ -120,6 +121,9 @@ def read_gcode_report(
             f"file does not end with a newline; last line may be truncated: {last.strip()[:60]!r}"
         )
     _classify(f, report)
+    report.warnings += check_settings(
+        f.lines, f.error, params.ambient_temperature, params.glass_transition_temperature
+    )
     w = walk(f.lines, params)
     _walk_report(w, report)
     mv = _moves(f, w, report, params)
@@ -281,6 +285,7 @@ def _toolpath(f: _File, mv: dict[str, np.ndarray], w: Walk, report: ReadReport) 
         end[:, 2], start[:, 2], extruding, mv["length"], f.settings
     )
     report.spiral, report.sequential = spiral, sequential
+    _check_geometry(mv, layer, layer_height, spiral, report)
     nozzle = _events_to_moves(w.nozzle_events, mv["line"], np.nan)
     fan = _events_to_moves(w.fan_events, mv["line"], 0.0)
     feature_names, feature = _features(f.buf, f.tok, mv["line"])
@@ -327,6 +332,27 @@ def _toolpath(f: _File, mv: dict[str, np.ndarray], w: Walk, report: ReadReport) 
         warnings=tuple(report.warnings),
         metadata=metadata,
         fan=fan,
+    )
+
+
+def _check_geometry(
+    mv: dict[str, np.ndarray],
+    layer: np.ndarray,
+    layer_height: np.ndarray,
+    spiral: bool,
+    report: ReadReport,
+) -> None:
+    """Warn of layers far above the one below and of extrusions far beyond a bead."""
+    ext = np.flatnonzero(mv["extruding"])
+    lay = layer[ext] - 1
+    if not spiral:
+        _, first = np.unique(lay, return_index=True)
+        first_move = ext[first]
+        report.warnings += check_layers(
+            layer_height, mv["end"][first_move, 2], mv["line"][first_move]
+        )
+    report.warnings += check_extrusion(
+        mv["volume_mm3"][ext], mv["length"][ext], layer_height[lay], mv["line"][ext]
     )
 
 
