@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test check bench bench-large clean
+.PHONY: demo test check bench bench-large bench-memory fuzz clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -27,8 +27,8 @@ test: $(STAMP)
 	$(BIN)/python -m pytest
 
 check: $(STAMP)
-	$(BIN)/ruff check gcode_dem tests bench
-	$(BIN)/ruff format --check gcode_dem tests bench
+	$(BIN)/ruff check gcode_dem tests bench fuzz
+	$(BIN)/ruff format --check gcode_dem tests bench fuzz
 
 bench: $(STAMP)
 	$(BIN)/python bench/bench.py
@@ -36,5 +36,20 @@ bench: $(STAMP)
 bench-large: $(STAMP)
 	$(BIN)/python bench/large.py
 
-clean:
-	rm -rf $(VENV) out .pytest_cache .ruff_cache
+# peak RSS of reading 1-10 million-line files and of a model build (about 3 minutes)
+bench-memory: $(STAMP)
+	$(BIN)/python bench/memory.py
+
+# the reader fuzzed with atheris (libFuzzer): FUZZ_ROUNDS fresh processes of FUZZ_RUNS inputs
+# each (libFuzzer's own memory grows over a process; the corpus carries over), about 10
+# minutes; what it finds is written to fuzz/findings/ (crash-*, timeout-*, oom-*)
+FUZZ_RUNS ?= 20000
+FUZZ_ROUNDS ?= 5
+fuzz: $(STAMP)
+	$(BIN)/python -m pip install --quiet 'atheris>=2.3'
+	@mkdir -p fuzz/corpus fuzz/findings
+	@for i in $$(seq $(FUZZ_ROUNDS)); do \
+	  $(BIN)/python fuzz/fuzz_reader.py fuzz/corpus -runs=$(FUZZ_RUNS) -timeout=5 \
+	    -rss_limit_mb=6000 -artifact_prefix=fuzz/findings/ -print_final_stats=1 \
+	    2>&1 | grep -E "^(Done|stat::number_of_executed_units|==|SUMMARY|.*Error)" || exit $$?; \
+	done

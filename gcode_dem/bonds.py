@@ -79,10 +79,13 @@ class HealingRate:
 
     def __call__(self, T: np.ndarray) -> np.ndarray:
         # (temperatures are above ambient, so both denominators are positive)
+        # (below the threshold the rate is 0: clamped there first, WLF's pole at Tg - C2
+        # cannot overflow)
+        clamped = np.maximum(T, self.lowest)
         if self.model == "arrhenius":
-            r = np.exp(self.a - self.b / T)
+            r = np.exp(self.a - self.b / clamped)
         else:
-            r = np.exp(self.a - self.b / (T + self.shift))
+            r = np.exp(self.a - self.b / (clamped + self.shift))
         r[~(T >= self.lowest)] = 0.0  # (NaN too)
         return r
 

@@ -37,6 +37,8 @@ from .elements import Elements
 FACES: tuple[str, ...] = ("along+", "along-", "left", "right", "up", "down")
 ALONG_PLUS, ALONG_MINUS, LEFT, RIGHT, UP, DOWN = range(6)
 N_FACES = len(FACES)
+#: An element this many times the median size is searched around on its own.
+OUTSIZED = 3.0
 
 # Contact kinds (issue "bonds"): neighbours along one road, adjacent roads of one layer,
 # across layers.
@@ -92,22 +94,34 @@ def find_contacts(
     height = elements.height
     n = len(pos)
     width = height if width is None else np.asarray(width, dtype=float)
-    w_max = float(width.max()) if n else 0.0
-    h_max = float(height.max()) if n else 0.0
+    spacing = elements.spacing
+    # elements far bigger than the typical (a layer laid in the air, a blob) are searched
+    # around one by one: in the common search they would widen it for all, O(n^2)
+    big = _outsized(width, height, spacing)
+    normal = ~big
+    w_max = float(width[normal].max(initial=0.0))
+    h_max = float(height[normal].max(initial=0.0))
     # search in space with z stretched so that one sphere holds the neighbours on the same
     # level (out to a bead width) and on the adjacent ones (a layer up, half a width
     # across) but not two levels away: a third of the candidates of a plain sphere
-    stretch = 0.85 * w_max / h_max if n else 1.0
+    stretch = 0.85 * w_max / h_max if h_max > 0 else 1.0
     reach = (1 + tolerance) * max(
         np.hypot(w_max, stretch * tolerance * h_max),
-        float(elements.spacing.max(initial=0.0)) * max(1.0, stretch),
+        float(spacing[normal].max(initial=0.0)) * max(1.0, stretch),
     )
     scaled = pos * np.array([1.0, 1.0, stretch])
-    pairs = (
-        cKDTree(scaled).query_pairs(reach, output_type="ndarray")
-        if n > 1
-        else np.empty((0, 2), int)
-    )
+    tree = cKDTree(scaled) if n > 1 else None
+    pairs = tree.query_pairs(reach, output_type="ndarray") if n > 1 else np.empty((0, 2), int)
+    if n > 1 and big.any():
+        b = np.flatnonzero(big)
+        w, h = np.maximum(width[b], w_max), np.maximum(height[b], h_max)
+        radius = (1 + tolerance) * (
+            np.hypot(w, stretch * (1 + tolerance) * h) + spacing[b] * max(1.0, stretch)
+        )
+        found = tree.query_ball_point(scaled[b], radius)
+        extra = [(k, m) for k, near in zip(b.tolist(), found, strict=True) for m in near if m != k]
+        if extra:
+            pairs = np.unique(np.sort(np.vstack([pairs, np.array(extra)]), axis=1), axis=0)
     i, j = np.sort(pairs, axis=1).T if len(pairs) else (np.empty(0, int), np.empty(0, int))
     i = i.astype(np.int64)
     j = j.astype(np.int64)
@@ -162,6 +176,17 @@ def find_contacts(
         face_second=face_j[order].astype(np.int8),
         kind=kind[order],
         plate=plate,
+    )
+
+
+def _outsized(width: np.ndarray, height: np.ndarray, spacing: np.ndarray) -> np.ndarray:
+    """Elements more than :data:`OUTSIZED` times the median in width, height or spacing."""
+    if len(width) < 2:
+        return np.zeros(len(width), bool)
+    return (
+        (width > OUTSIZED * np.median(width))
+        | (height > OUTSIZED * np.median(height))
+        | (spacing > OUTSIZED * np.median(spacing))
     )
 
 

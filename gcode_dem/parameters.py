@@ -72,6 +72,17 @@ class Check:
 
 POSITIVE = Check(low=0.0, low_open=True)
 NON_NEGATIVE = Check(low=0.0)
+
+
+def up_to(high: float, low_open: bool = True, optional: bool = False) -> Check:
+    """Positive (or from 0 with ``low_open=False``) and at most ``high``: what no material
+    or printer goes beyond, so that a typo cannot run for days or overflow."""
+    return Check(low=0.0, high=high, low_open=low_open, optional=optional)
+
+
+#: Bounds of the temperatures (K), conductivities (W/(m K)), heat transfer coefficients
+#: (W/(m^2 K)), material constants and times (s) any FDM print has.
+HOT, CONDUCTIVE, TRANSFER, TIMES = 1500.0, 1000.0, 1e5, 1e7
 OPTIONAL_POSITIVE = Check(low=0.0, low_open=True, optional=True)
 FLAG = Check("flag")
 
@@ -96,29 +107,29 @@ class Parameters:
     """
 
     # --- Table 1 ---
-    extruder_speed: float = param(0.05, "m s-1", POSITIVE)
+    extruder_speed: float = param(0.05, "m s-1", up_to(10.0))
     """Nozzle speed while extruding, m/s (Table 1)."""
-    layer_height: float = param(0.0004, "m", POSITIVE)
+    layer_height: float = param(0.0004, "m", up_to(0.01))
     """Layer height of generated parts; element spacing and sphere diameter, m (Table 1)."""
-    deposition_temperature: float = param(493.0, "K", POSITIVE)
+    deposition_temperature: float = param(493.0, "K", up_to(HOT))
     """Temperature of an element when it is laid down (extruder temperature), K (Table 1)."""
-    ambient_temperature: float = param(298.0, "K", POSITIVE)
+    ambient_temperature: float = param(298.0, "K", up_to(HOT))
     """Air temperature, K (Table 1)."""
-    specific_heat: float = param(1800.0, "J kg-1 K-1", POSITIVE)
+    specific_heat: float = param(1800.0, "J kg-1 K-1", up_to(1e5))
     """Specific heat capacity of PLA, J/(kg K) (Table 1)."""
-    density: float = param(1240.0, "kg m-3", POSITIVE)
+    density: float = param(1240.0, "kg m-3", up_to(1e5))
     """Density of PLA, kg/m^3 (Table 1)."""
-    plate_temperature: float = param(333.0, "K", POSITIVE)
+    plate_temperature: float = param(333.0, "K", up_to(HOT))
     """Build plate temperature while printing, K (Table 1)."""
-    plate_cooling_rate: float = param(0.08334, "K s-1", NON_NEGATIVE)
+    plate_cooling_rate: float = param(0.08334, "K s-1", up_to(1e3, low_open=False))
     """Rate at which the plate cools towards ambient once the print is done, K/s (Table 1)."""
-    conductivity: float = param(0.13, "W m-1 K-1", POSITIVE)
+    conductivity: float = param(0.13, "W m-1 K-1", up_to(CONDUCTIVE))
     """Thermal conductivity of PLA, W/(m K) (Table 1)."""
-    plate_conductivity: float = param(0.8, "W m-1 K-1", POSITIVE)
+    plate_conductivity: float = param(0.8, "W m-1 K-1", up_to(CONDUCTIVE))
     """Thermal conductivity of the glass build plate, W/(m K) (Table 1)."""
 
     # --- model choices the paper leaves open (docs/model.md) ---
-    convection_coefficient: float = param(13.0, "W m-2 K-1", NON_NEGATIVE)
+    convection_coefficient: float = param(13.0, "W m-2 K-1", up_to(TRANSFER, low_open=False))
     """Free-convection coefficient on exposed faces, W/(m^2 K). Not given by the paper;
     13 lies in the usual 5-25 range for free convection in still air and, with eq. 7's
     L = R/3, keeps all three of the paper's datasets within its stated spans
@@ -127,7 +138,7 @@ class Parameters:
     """Add grey-body radiation from exposed faces (off in the paper)."""
     emissivity: float = param(0.92, "1", Check(low=0.0, high=1.0))
     """Emissivity of PLA when ``radiation`` is on."""
-    characteristic_length_ratio: float = param(1.0 / 3.0, "1", POSITIVE)
+    characteristic_length_ratio: float = param(1.0 / 3.0, "1", up_to(100.0))
     """Conduction length over sphere radius, L/R (eq. 7 prints L = R/3; V/A_contact is 2R)."""
     contact_area_fraction: float = param(1.0 / 6.0, "1", Check(low=0.0, high=1.0, low_open=True))
     """Contact area of one face over the sphere's surface (eq. 4)."""
@@ -136,16 +147,16 @@ class Parameters:
     0.41: beyond sqrt(2) - 1, diagonal neighbours of a cubic packing would touch)."""
 
     # --- G-code (docs/gcode.md) ---
-    filament_diameter: float | None = param(None, "m", OPTIONAL_POSITIVE)
+    filament_diameter: float | None = param(None, "m", up_to(0.01, optional=True))
     """Filament diameter that converts G-code E (filament length) to volume, m. ``None``:
     from the file's settings comments, else ``default_filament_diameter``."""
-    default_filament_diameter: float = param(1.75e-3, "m", POSITIVE)
+    default_filament_diameter: float = param(1.75e-3, "m", up_to(0.01))
     """Filament diameter when neither the parameter nor the file gives one, m."""
     element_capacity: str = param("extruded", "1", Check("choice", choices=("extruded", "sphere")))
     """Heat capacity of a G-code element: ``"extruded"`` (the plastic its share of the road
     laid, rho c_p V_extruded) or ``"sphere"`` (the paper's sphere, eq. 2). Rectangles are the
     same either way."""
-    fan_convection_coefficient: float = param(50.0, "W m-2 K-1", NON_NEGATIVE)
+    fan_convection_coefficient: float = param(50.0, "W m-2 K-1", up_to(TRANSFER, low_open=False))
     """Added to ``convection_coefficient`` with the part fan at full speed (M106 S255),
     proportionally below, W/(m^2 K)."""
     deposition_temperature_from_file: bool = param(True, "1", FLAG)
@@ -154,16 +165,16 @@ class Parameters:
     """Use the M140/M190 bed temperature from the file; false: ``plate_temperature``."""
     positioning_sets_extruder: bool = param(True, "1", FLAG)
     """G90/G91 also set the extruder to absolute/relative (Marlin); M82/M83 override."""
-    arc_tolerance: float = param(1e-5, "m", POSITIVE)
+    arc_tolerance: float = param(1e-5, "m", up_to(0.01))
     """Largest distance of a chord from its G2/G3 arc, m."""
     timing: str = param("feedrate", "1", Check("choice", choices=("feedrate", "acceleration")))
     """Move times: ``"feedrate"`` (length / F) or ``"acceleration"`` (trapezoidal)."""
-    acceleration: float = param(1.25, "m s-2", POSITIVE)
+    acceleration: float = param(1.25, "m s-2", up_to(1e3))
     """Acceleration for ``timing = "acceleration"`` unless the file sets M204, m/s^2."""
-    junction_speed: float = param(0.008, "m s-1", POSITIVE)
+    junction_speed: float = param(0.008, "m s-1", up_to(10.0))
     """Speed kept through a sharp corner (jerk) unless the file sets M205, m/s."""
 
-    glass_transition_temperature: float = param(333.15, "K", POSITIVE)
+    glass_transition_temperature: float = param(333.15, "K", up_to(HOT))
     """Glass transition temperature of PLA, K (60 C; 55-65 C in Farah, Anderson & Langer,
     Adv. Drug Deliv. Rev. 107, 2016). Elements above it can still weld."""
 
@@ -171,23 +182,23 @@ class Parameters:
     track_bonds: bool = param(True, "1", FLAG)
     """Follow every contact's interface temperature (bond time, healing; costs stepping
     time, docs/performance.md). Off: the ``contact_*`` results are NaN."""
-    bond_temperature: float | None = param(None, "K", OPTIONAL_POSITIVE)
+    bond_temperature: float | None = param(None, "K", up_to(HOT, optional=True))
     """Interface temperature above which a contact can weld, K. ``None``: the glass
     transition temperature."""
     healing_model: str = param("wlf", "1", Check("choice", choices=("wlf", "arrhenius")))
     """Temperature dependence of the reptation time: ``"wlf"`` (Williams-Landel-Ferry,
     referenced to the glass transition) or ``"arrhenius"``."""
-    reptation_time: float = param(0.01, "s", POSITIVE)
+    reptation_time: float = param(0.01, "s", up_to(TIMES))
     """Reptation time of PLA at ``reptation_reference_temperature``, s (order of magnitude:
     zero-shear viscosity over plateau modulus, about 3e3 Pa s / 0.5 MPa at 200 C)."""
-    reptation_reference_temperature: float = param(473.15, "K", POSITIVE)
+    reptation_reference_temperature: float = param(473.15, "K", up_to(HOT))
     """Temperature at which ``reptation_time`` holds, K (200 C)."""
-    wlf_c1: float = param(17.44, "1", POSITIVE)
+    wlf_c1: float = param(17.44, "1", up_to(1e3))
     """WLF constant C1 at the glass transition ("universal" value, Williams, Landel & Ferry
     1955)."""
-    wlf_c2: float = param(51.6, "K", POSITIVE)
+    wlf_c2: float = param(51.6, "K", up_to(1e3))
     """WLF constant C2 at the glass transition, K ("universal" value)."""
-    healing_activation_energy: float = param(1.0e5, "J mol-1", POSITIVE)
+    healing_activation_energy: float = param(1.0e5, "J mol-1", up_to(1e7))
     """Activation energy of the reptation time with ``healing_model = "arrhenius"``, J/mol
     (PLA melt flow: 80-180 kJ/mol reported)."""
 
@@ -203,10 +214,12 @@ class Parameters:
     growing steps; ``"multirate"``, Heun's steps for the newest elements only and TR-BDF2
     steps for the rest; ``"euler+trbdf2"``, as ``"heun+trbdf2"`` with forward Euler at a
     finer step; ``"euler"``, forward Euler throughout (the paper's, the reference)."""
-    multirate_min_elements: int = param(20_000, "1", Check("integer", low=0.0, low_open=True))
+    multirate_min_elements: int = param(
+        20_000, "1", Check("integer", low=0.0, high=1e12, low_open=True)
+    )
     """With ``method = "auto"``: parts of this many elements or more use ``"multirate"``
     (below it the explicit method is as fast, docs/performance.md)."""
-    multirate_step: float | None = param(None, "s", OPTIONAL_POSITIVE)
+    multirate_step: float | None = param(None, "s", up_to(TIMES, optional=True))
     """With ``method = "multirate"``: the implicit step of the slow elements while printing,
     s. ``None``: 6 times the part's explicit stability limit, at most 0.25 s (0.245 s for
     the paper's 0.4 mm elements, 61 ms at 0.2 mm layers, 15 ms at 0.1 mm). The limit
@@ -218,36 +231,36 @@ class Parameters:
     """With ``method = "multirate"``: coupling passes of the fast and slow sets per macro
     step (1: the fast set sees the slow one along the last step's trajectory continued;
     2: then again along the slow set's first solution)."""
-    hot_window: float | None = param(None, "s", OPTIONAL_POSITIVE)
+    hot_window: float | None = param(None, "s", up_to(TIMES, optional=True))
     """With ``method = "multirate"``: elements deposited this recently take fine explicit
     steps, s. ``None``: 100 stability limits, at most 4 s (4 s for 0.4 mm elements, 1 s at
     0.2 mm layers: a fresh element relaxes towards its neighbours in a few limits)."""
-    hot_rings: int = param(3, "1", Check("integer", low=0.0, low_open=True))
+    hot_rings: int = param(3, "1", Check("integer", low=0.0, high=100.0, low_open=True))
     """With ``method = "multirate"``: rings of contact neighbours added to the fast set (>= 1)."""
-    cooldown_max_step: float = param(16.0, "s", POSITIVE)
+    cooldown_max_step: float = param(16.0, "s", up_to(TIMES))
     """Longest implicit step after the print, s (frames in between are interpolated)."""
-    time_step: float | None = param(None, "s", OPTIONAL_POSITIVE)
+    time_step: float | None = param(None, "s", up_to(TIMES, optional=True))
     """Largest explicit step, s. ``None``: the deposition interval (spacing / speed), at
     most a fifth (``euler``), a tenth (``heun+trbdf2``) or a fortieth (``euler+trbdf2``) of
     the stability limit."""
-    output_interval_printing: float | None = param(None, "s", OPTIONAL_POSITIVE)
+    output_interval_printing: float | None = param(None, "s", up_to(TIMES, optional=True))
     """Spacing of saved frames while printing, s. ``None``: 0.1 s, widened for big parts
     (see ``output_max_values``)."""
-    output_interval_cooling: float | None = param(None, "s", OPTIONAL_POSITIVE)
+    output_interval_cooling: float | None = param(None, "s", up_to(TIMES, optional=True))
     """Spacing of saved frames after the last deposition, s. ``None``: 1 s, widened for
     big parts (see ``output_max_values``)."""
-    output_max_values: float = param(2e8, "1", POSITIVE)
+    output_max_values: float = param(2e8, "1", up_to(1e12))
     """Frame spacings left at ``None`` are multiplied by the smallest of 1, 2, 5, 10, 20, ...
     that keeps frames x elements under this (about 0.8 GB of float32 before compression)."""
-    cooldown: float | None = param(None, "s", Check(low=0.0, optional=True))
+    cooldown: float | None = param(None, "s", up_to(TIMES, low_open=False, optional=True))
     """Time simulated after the last deposition, s. ``None``: until the plate is at ambient."""
-    minimum_cooldown: float = param(60.0, "s", POSITIVE)
+    minimum_cooldown: float = param(60.0, "s", up_to(TIMES))
     """Cooldown used by default when the plate needs no cooling (plate at ambient), s."""
     output_float32: bool = param(False, "1", FLAG)
     """Store temperatures as float32 in NetCDF files (half the size, 0.03 mK resolution)."""
     output_complevel: int = param(4, "1", Check("integer", low=0.0, high=9.0))
     """zlib compression level of NetCDF output, 0 (none) to 9."""
-    checkpoint_interval: float = param(60.0, "s", NON_NEGATIVE)
+    checkpoint_interval: float = param(60.0, "s", up_to(TIMES, low_open=False))
     """Wall time between checkpoints of a run written to a file, s (kept beside it in
     ``OUTPUT.partial`` until it ends; docs/reliability.md). 0: none."""
 

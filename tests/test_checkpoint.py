@@ -118,7 +118,7 @@ def test_crash_then_resume_is_the_uninterrupted_run(
     with monkeypatch.context() as m:
         crash_after_checkpoint(m, t_save, t_save + 5.0)
         with pytest.raises(Crash):
-            gd.simulate(gd.rectangle(*PART), params(method, 1e9), output=out)
+            gd.simulate(gd.rectangle(*PART), params(method, 1e6), output=out)
     assert not out.exists()
     saved = ck.load_checkpoint(ck.partial_dir(out))
     assert (
@@ -126,7 +126,7 @@ def test_crash_then_resume_is_the_uninterrupted_run(
     )
     reached = assert_valid_partial(out, ref)
     assert reached == pytest.approx(t_save, abs=20.0)
-    ds = gd.simulate(gd.rectangle(*PART), params(method, 1e9), output=out, resume=True)
+    ds = gd.simulate(gd.rectangle(*PART), params(method, 1e6), output=out, resume=True)
     assert_same_result(ds, ref)
     ds.close()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r.nc"]  # nothing left beside it
@@ -201,7 +201,7 @@ def test_resume_refused_for_other_parameters_or_input(tmp_path, monkeypatch):
     with monkeypatch.context() as m:
         crash_after_checkpoint(m, 5.0, 10.0)
         with pytest.raises(Crash):
-            gd.simulate(gcode, params("heun+trbdf2", 1e9), output=out)
+            gd.simulate(gcode, params("heun+trbdf2", 1e6), output=out)
     res = run_cli(
         "simulate",
         gcode,
@@ -254,7 +254,7 @@ def test_disk_full_keeps_the_last_checkpoint(tmp_path, monkeypatch, uninterrupte
         m.setattr(ck.FrameFile, "write", write)
         crash_after_checkpoint(m, 10.0, float("inf"))
         with pytest.raises(gd.OutputError, match="No space left on device") as info:
-            gd.simulate(gd.rectangle(*PART), params("heun+trbdf2", 1e9), output=out)
+            gd.simulate(gd.rectangle(*PART), params("heun+trbdf2", 1e6), output=out)
     message = str(info.value)
     assert "checkpoint at t = " in message and "kept" in message and "\n" not in message
     assert not out.exists()
@@ -295,7 +295,7 @@ def test_checkpoint_is_a_pickle_of_the_whole_run(tmp_path, monkeypatch):
     with monkeypatch.context() as m:
         crash_after_checkpoint(m, 3.0, 4.0)
         with pytest.raises(Crash):
-            gd.simulate(gd.paper_dataset(1), params("multirate", 1e9), output=out)
+            gd.simulate(gd.paper_dataset(1), params("multirate", 1e6), output=out)
     with open(ck.partial_dir(out) / ck.CHECKPOINT, "rb") as f:
         saved = pickle.load(f)
     assert saved["format"] == ck.FORMAT and saved["run"]["phase"] == "print"

@@ -36,31 +36,31 @@ def test_absolute_and_relative_positioning():
 
 
 def test_g91_leaves_e_alone_when_told():
-    text = "M83\nG1 X10 F600\nG91\nG1 X1 E0.5\nG90\nG1 X0 E0.5\n" + END
+    text = "M83\nG1 X10 Z0.2 F600\nG91\nG1 X1 E0.5\nG90\nG1 X0 E0.5\n" + END
     tp, _ = read(text, positioning_sets_extruder=False)
     assert np.allclose(tp.volume * 1e9 / AREA, [0, 0.5, 0.5])  # M83 stays in force
 
 
 def test_g92_offsets_are_not_moves():
-    tp, _ = read("G1 X10 Y10 F600\nG92 X0 Y0\nG1 X5 E1\nG92 E0\nG1 X6 E0.5\n" + END)
+    tp, _ = read("G1 X10 Y10 Z0.2 F600\nG92 X0 Y0\nG1 X5 E1\nG92 E0\nG1 X6 E0.5\n" + END)
     assert np.allclose(ends(tp)[:, 0], [10, 15, 16])
     assert np.allclose(tp.volume * 1e9 / AREA, [0, 1, 0.5])
-    tp, _ = read("G1 X10 F600\nG1 E5\nG92\nG1 X1 E1\n" + END)  # G92 alone: all axes to 0
-    assert np.allclose(ends(tp)[-1], [11, 0, 0])
+    tp, _ = read("G1 X10 Z0.2 F600\nG1 E5\nG92\nG1 X1 E1\n" + END)  # G92 alone: all axes to 0
+    assert np.allclose(ends(tp)[-1], [11, 0, 0.2])
     assert np.allclose(tp.volume[-1] * 1e9 / AREA, 1)
 
 
 def test_inches():
-    tp, _ = read("G20\nG1 X1 Y2 F100\nG1 X2 E0.1\nG21\nG1 X60\n" + END)
+    tp, _ = read("G20\nG1 X1 Y2 Z0.01 F100\nG1 X2 E0.1\nG21\nG1 X60\n" + END)
     assert np.allclose(ends(tp)[:, 0], [25.4, 50.8, 60])
     assert tp.volume[1] * 1e9 / AREA == pytest.approx(2.54)
     assert tp.feed_rate[0] == pytest.approx(100 * 25.4 / 60 * 1e-3)
 
 
 def test_home_and_dwell():
-    tp, r = read("G1 X50 Y50 F6000\nG28 X\nG4 P500\nG4 S1.5\nG1 Y60 E1\n" + END)
+    tp, r = read("G1 X50 Y50 Z0.2 F6000\nG28 X\nG4 P500\nG4 S1.5\nG1 Y60 E1\n" + END)
     # homing joins the path with a zero-time travel to the homed point
-    assert np.allclose(ends(tp), [[50, 50, 0], [0, 50, 0], [0, 60, 0]])
+    assert np.allclose(ends(tp), [[50, 50, 0.2], [0, 50, 0.2], [0, 60, 0.2]])
     assert tp.volume[1] == 0 and tp.time[2] == tp.time[1]
     # the dwells add 2 s before the next move (10 mm at 100 mm/s)
     assert tp.time[-1] - tp.time[1] == pytest.approx(2.0 + 0.1)
@@ -68,7 +68,10 @@ def test_home_and_dwell():
 
 def test_arcs_ij_and_r():
     # a half circle of radius 10 from (0,0) to (20,0), centre (10,0)
-    for text in ("G1 X0 Y0 F600\nG2 X20 Y0 I10 J0 E5\n", "G1 X0 Y0 F600\nG2 X20 Y0 R10 E5\n"):
+    for text in (
+        "G1 X0 Y0 Z.2 F600\nG2 X20 Y0 I10 J0 E5\n",
+        "G1 X0 Y0 Z.2 F600\nG2 X20 Y0 R10 E5\n",
+    ):
         tp, r = read(text + END, arc_tolerance=1e-6)
         assert r.arcs == 1
         pts = ends(tp)[1:]
@@ -81,9 +84,9 @@ def test_arcs_ij_and_r():
         theta = np.pi / (len(pts))
         assert 10 * (1 - np.cos(theta / 2)) <= 1e-3 + 1e-12
         assert tp.volume.sum() * 1e9 / AREA == pytest.approx(5)
-    tp, _ = read("G1 X0 Y0 F600\nG3 X20 Y0 I10 J0 E5\n" + END)
+    tp, _ = read("G1 X0 Y0 Z.2 F600\nG3 X20 Y0 I10 J0 E5\n" + END)
     assert np.all(ends(tp)[1:, 1] <= 1e-9)  # counter-clockwise goes under
-    tp, _ = read("G1 X0 Y0 F600\nG3 X0 Y0 I5 J0 E5\n" + END)  # full circle
+    tp, _ = read("G1 X0 Y0 Z.2 F600\nG3 X0 Y0 I5 J0 E5\n" + END)  # full circle
     assert tp.move_length[1:].sum() * 1e3 == pytest.approx(2 * math.pi * 5, rel=1e-3)
 
 
@@ -109,7 +112,7 @@ def test_what_is_extrusion():
 def test_syntax_variants():
     text = (
         "N10 G1 X1 Y1 F600*91\n"
-        "n11 g1 x2 y1 e0.1 ; lower case, comment\r\n"
+        "n11 g1 x2 y1 z0.2 e0.1 ; lower case, comment\r\n"
         "G1 (a comment) X3 E0.2\n"
         "G1 X4e0 E0.3\n"  # exponent
         "T0\n"

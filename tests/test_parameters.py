@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import re
 
+import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 import gcode_dem as gd
 from gcode_dem.parameters import UNITS
@@ -139,8 +143,9 @@ def test_every_field_declares_its_check_and_each_check_refuses_the_wrong_kind():
         ("contact_tolerance", 0.41, "must lie in [0, 0.41)"),
         ("contact_area_fraction", 0.0, "must lie in (0, 1]"),
         ("output_complevel", 10, "must lie in [0, 9]"),
-        ("cooldown", -1.0, "must not be negative, got -1.0 s"),
-        ("hot_rings", 0, "must be positive"),
+        ("cooldown", -1.0, "must lie in [0, 1e+07], got -1.0 s"),
+        ("conductivity", 5e3, "must lie in (0, 1000], got 5000.0 W m-1 K-1"),
+        ("hot_rings", 0, "must lie in (0, 100]"),
         ("density", float("inf"), "must be finite"),
         ("track_bonds", None, "must not be empty"),
     ],
@@ -148,3 +153,65 @@ def test_every_field_declares_its_check_and_each_check_refuses_the_wrong_kind():
 def test_ranges_are_checked_at_their_ends(name, value, message):
     with pytest.raises(gd.ParameterError, match=re.escape(message)):
         gd.Parameters(**{name: value})
+
+
+FIELDS = [f.name for f in dataclasses.fields(gd.Parameters)]
+ANY_VALUE = st.one_of(
+    st.none(),
+    st.booleans(),
+    st.integers(min_value=-(10**30), max_value=10**30),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.text(max_size=12),
+    st.sampled_from(["nan", "inf", "-inf", "1e999", "-0", "none", "auto", "true", " 3 ", "0x10"]),
+    st.lists(st.integers(), max_size=3),
+    st.dictionaries(st.text(max_size=3), st.integers(), max_size=2),
+)
+
+
+@settings(max_examples=1500, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(name=st.sampled_from(FIELDS), value=ANY_VALUE)
+def test_any_value_of_any_field_is_a_parameter_or_one_line_naming_it(name, value):
+    """As from a TOML file (any type) or ``--set`` (a string): accepted, or one line."""
+    for given_value in (value, str(value)):
+        try:
+            p = gd.Parameters().with_overrides({name: given_value})
+        except gd.ParameterError as exc:
+            message = str(exc)
+            # (a check across fields, such as cooldown's, names both)
+            named = name in message or name.replace("_", " ") in message
+            assert message.startswith("parameter ") and named and "\n" not in message
+            continue
+        got = getattr(p, name)
+        if isinstance(got, float):
+            assert math.isfinite(got)
+
+
+PHYSICAL = [  # (field, low, high) over the range of every material and printer
+    ("conductivity", 0.01, 1000.0),
+    ("specific_heat", 100.0, 1e5),
+    ("density", 10.0, 1e5),
+    ("convection_coefficient", 0.0, 1e4),
+    ("plate_conductivity", 0.01, 1000.0),
+    ("deposition_temperature", 350.0, 1500.0),
+    ("plate_temperature", 250.0, 500.0),
+    ("extruder_speed", 0.001, 10.0),
+    ("reptation_time", 1e-6, 1e7),
+]
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(choice=st.sampled_from(PHYSICAL), u=st.floats(0.0, 1.0))
+def test_in_range_values_give_finite_results_or_one_line(choice, u):
+    name, low, high = choice
+    value = low * (high / low) ** u if low > 0 else high * u
+    try:
+        params = gd.Parameters(**{name: value, "cooldown": 2.0})
+        ds = gd.simulate(gd.rectangle(2, 3, 2, params), params)
+    except gd.GcodeDemError as exc:
+        assert "\n" not in str(exc)
+        return
+    temperature = ds.temperature.values
+    deposited = ds.deposition_time.values[None, :] <= ds.time.values[:, None] - 1e-9
+    assert np.isfinite(temperature[deposited]).all()
+    assert np.isfinite(ds.contact_healing.values).all()
+    assert ds.attrs["energy_balance_relative_error"] < 1e-6

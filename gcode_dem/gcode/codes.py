@@ -32,7 +32,8 @@ def codes_of(words: str) -> np.ndarray:
 
 def line_codes(letter: np.ndarray, number: np.ndarray) -> np.ndarray:
     """Code of each line's command (-1 where it has none)."""
-    tenths = np.round(np.nan_to_num(number) * 10)
+    with np.errstate(over="ignore", invalid="ignore"):  # (huge numbers: the bucket below)
+        tenths = np.round(np.nan_to_num(number) * 10)
     tenths = np.where((tenths >= 0) & (tenths < _INVALID_NUMBER), tenths, _INVALID_NUMBER)
     return np.where(
         letter > 0, letter.astype(np.int64) * _LETTER_SCALE + tenths.astype(np.int64), -1

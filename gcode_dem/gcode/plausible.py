@@ -5,6 +5,8 @@ a warning with its line. The bounds (docs/reliability.md):
   above ambient but below the glass transition: a warning (the beads cannot weld);
 * plate (M140/M190 S, degC): 0 to :data:`PLATE_MAX_C`, else an error;
 * feed rate (F on a move): above 0, else an error;
+* layer height (of an extrusion's level above the one below, or the plate): at least
+  :data:`MIN_LAYER_MM`, else an error (an extrusion at Z = 0 has no height);
 * a layer more than :data:`LAYER_JUMP` typical layers above the level below it: a warning
   (its elements are that high);
 * an extrusion whose cross-section (volume over length) is more than
@@ -25,6 +27,8 @@ from .source import GcodeError
 NOZZLE_MAX_C = 500.0
 #: Hottest build plate any FDM printer reaches, degC (high-temperature beds: 150-200 degC).
 PLATE_MAX_C = 200.0
+#: Thinnest layer an FDM printer lays, mm (the thinnest in use are 0.04-0.05 mm).
+MIN_LAYER_MM = 0.01
 #: A layer this many typical layer heights above the level below it is suspicious.
 LAYER_JUMP = 4.0
 #: Extruded cross-section over the layer height squared above which a move is suspicious.
@@ -69,10 +73,18 @@ def check_settings(lines: Lines, error: Error, ambient: float, tg: float) -> lis
 
 
 def check_layers(
-    heights_mm: np.ndarray, levels_mm: np.ndarray, first_line: np.ndarray
+    heights_mm: np.ndarray, levels_mm: np.ndarray, first_line: np.ndarray, error: Error
 ) -> list[str]:
-    """Layers much higher than the typical one (``first_line``: 0-based line of each
-    layer's first extrusion)."""
+    """Layers too thin to print (an error) or much higher than the typical one (warnings);
+    ``first_line``: 0-based line of each layer's first extrusion."""
+    thin = np.flatnonzero(heights_mm < MIN_LAYER_MM)
+    if len(thin):
+        k = thin[0]
+        raise error(
+            f"extrusion at Z = {levels_mm[k]:g} mm, {heights_mm[k]:g} mm above the level "
+            f"below it or the plate: no layer is thinner than {MIN_LAYER_MM:g} mm",
+            int(first_line[k]),
+        )
     if len(heights_mm) < 2:
         return []
     typical = float(np.median(heights_mm))

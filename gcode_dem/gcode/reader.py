@@ -285,7 +285,7 @@ def _toolpath(f: _File, mv: dict[str, np.ndarray], w: Walk, report: ReadReport) 
         end[:, 2], start[:, 2], extruding, mv["length"], f.settings
     )
     report.spiral, report.sequential = spiral, sequential
-    _check_geometry(mv, layer, layer_height, spiral, report)
+    _check_geometry(f, mv, layer, layer_height, spiral, report)
     nozzle = _events_to_moves(w.nozzle_events, mv["line"], np.nan)
     fan = _events_to_moves(w.fan_events, mv["line"], 0.0)
     feature_names, feature = _features(f.buf, f.tok, mv["line"])
@@ -336,21 +336,24 @@ def _toolpath(f: _File, mv: dict[str, np.ndarray], w: Walk, report: ReadReport) 
 
 
 def _check_geometry(
+    f: _File,
     mv: dict[str, np.ndarray],
     layer: np.ndarray,
     layer_height: np.ndarray,
     spiral: bool,
     report: ReadReport,
 ) -> None:
-    """Warn of layers far above the one below and of extrusions far beyond a bead."""
+    """Refuse layers too thin to print; warn of layers far above the one below and of
+    extrusions far beyond a bead."""
     ext = np.flatnonzero(mv["extruding"])
     lay = layer[ext] - 1
-    if not spiral:
-        _, first = np.unique(lay, return_index=True)
-        first_move = ext[first]
-        report.warnings += check_layers(
-            layer_height, mv["end"][first_move, 2], mv["line"][first_move]
-        )
+    _, first = np.unique(lay, return_index=True)
+    first_move = ext[first]
+    levels = mv["end"][first_move, 2]
+    if spiral:  # (one nominal height: only the lowest level can be too thin)
+        check_layers(np.minimum(layer_height, levels[:1]), levels, mv["line"][first_move], f.error)
+    else:
+        report.warnings += check_layers(layer_height, levels, mv["line"][first_move], f.error)
     report.warnings += check_extrusion(
         mv["volume_mm3"][ext], mv["length"][ext], layer_height[lay], mv["line"][ext]
     )
