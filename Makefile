@@ -49,7 +49,9 @@ fuzz: $(STAMP)
 	$(BIN)/python -m pip install --quiet 'atheris>=2.3'
 	@mkdir -p fuzz/corpus fuzz/findings
 	@for i in $$(seq $(FUZZ_ROUNDS)); do \
+	  log=fuzz/findings/round$$i.log; \
 	  $(BIN)/python fuzz/fuzz_reader.py fuzz/corpus -runs=$(FUZZ_RUNS) -timeout=5 \
 	    -rss_limit_mb=6000 -artifact_prefix=fuzz/findings/ -print_final_stats=1 \
-	    2>&1 | grep -E "^(Done|stat::number_of_executed_units|==|SUMMARY|.*Error)" || exit $$?; \
+	    > $$log 2>&1 || { tail -40 $$log; exit 1; }; \
+	  echo "round $$i: $$(grep -E '^Done' $$log)"; \
 	done

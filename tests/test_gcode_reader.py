@@ -494,3 +494,32 @@ def test_the_corpus_is_plausible():
             w for w in report.warnings if "degC" in w or "above the level" in w or "squared" in w
         ]
         assert not odd, (path.name, odd)
+
+
+@pytest.mark.parametrize("piece", [1, 700, 64 << 10])
+def test_reading_in_pieces_gives_the_same_toolpath(monkeypatch, piece):
+    """The reader takes big files piece by piece; where the pieces are cut changes nothing
+    (files, and an error's line and text)."""
+    from dataclasses import fields
+
+    from gcode_dem.gcode import reader
+
+    texts = [PRUSA_BOX.read_bytes(), BAMBU_FAN.read_bytes()]
+    whole = [read_gcode_report(io.BytesIO(t)) for t in texts]
+    bad = b"G1 X0 Y0 Z0.2 F600\n" * 50 + b"G1 X1 E1\nG1 X2 E1.2.3\n"
+    with pytest.raises(gd.GcodeError) as expected:
+        read_gcode_report(io.BytesIO(bad))
+    monkeypatch.setattr(reader, "PIECE_BYTES", piece)
+    for text, (tp, report) in zip(texts, whole, strict=True):
+        tp2, report2 = read_gcode_report(io.BytesIO(text))
+        for f in fields(tp):
+            a, b = getattr(tp, f.name), getattr(tp2, f.name)
+            if isinstance(a, np.ndarray):
+                np.testing.assert_array_equal(a, b)
+            else:
+                assert a == b or (a != a and b != b), f.name
+        assert report.commands == report2.commands and report.ignored == report2.ignored
+        assert report.warnings == report2.warnings and report.lines == report2.lines
+    with pytest.raises(gd.GcodeError) as got:
+        read_gcode_report(io.BytesIO(bad))
+    assert str(got.value) == str(expected.value)

@@ -25,13 +25,14 @@ from .codes import (
     Lines,
     command_counts,
     commands,
+    concatenate_lines,
 )
 from .layers import layers_of
 from .modal import Walk, walk
 from .plausible import check_extrusion, check_layers, check_settings
 from .source import GcodeError, check_text, line_text, load
 from .timing import header_time, trapezoid_times
-from .tokens import Tokens, tokenise
+from .tokens import Tokens, bad_words_only, concatenate_tokens, tokenise
 
 MM = 1e-3
 #: Coordinates beyond this (mm, after unit conversion) imply wrong units: no printer is 10 m.
@@ -127,6 +128,7 @@ def read_gcode_report(
     w = walk(f.lines, params)
     _walk_report(w, report)
     mv = _moves(f, w, report, params)
+    f.lines.drop_words()  # (what the moves are made of: 100 bytes a line no stage needs now)
     extruding = (mv["de"] > 0) & (mv["length"] > 0)
     if not extruding.any():
         raise GcodeError(f.name, "no extrusion: no move adds material (net positive E with motion)")
@@ -139,9 +141,30 @@ def read_gcode_report(
 def _open(source: str | Path | BinaryIO | TextIO) -> _File:
     buf, name = load(source)
     check_text(buf, name)
-    tok = tokenise(buf, name)
-    lines = commands(tok)
+    tok, lines = _read_pieces(buf, name)
     return _File(buf, name, tok, lines, _settings(buf))
+
+
+#: The tokeniser's working arrays take some 20 bytes per byte of text: it reads the file in
+#: pieces of about this many bytes (cut at line ends), keeping of each only its commands.
+PIECE_BYTES = 2 << 20
+
+
+def _read_pieces(buf: bytes, name: str) -> tuple[Tokens, Lines]:
+    """Tokens (malformed words only) and commands of ``buf``, piece by piece."""
+    tokens, lines, first_lines = [], [], []
+    start = first_line = 0
+    while start < len(buf):
+        end = buf.rfind(b"\n", start, start + PIECE_BYTES) + 1
+        if end <= start or start + PIECE_BYTES >= len(buf):  # (a line longer than a piece)
+            cut = buf.find(b"\n", start + PIECE_BYTES)
+            end = len(buf) if cut < 0 or start + PIECE_BYTES >= len(buf) else cut + 1
+        tok = tokenise(buf[start:end] if (start, end) != (0, len(buf)) else buf, name)
+        lines.append(commands(tok))
+        tokens.append(bad_words_only(tok, start, first_line))
+        first_lines.append(first_line)
+        start, first_line = end, first_line + tok.n_lines
+    return concatenate_tokens(tokens), concatenate_lines(lines, first_lines)
 
 
 def _classify(f: _File, report: ReadReport) -> None:
@@ -160,9 +183,7 @@ def _classify(f: _File, report: ReadReport) -> None:
             macro[text[0].upper() if text else "?"] += 1
         for k, v in macro.items():
             report.ignored[f"macro {k}"] += v
-    has_words = np.zeros(tok.n_lines, bool)
-    has_words[tok.line] = True
-    axis_only = ~has_cmd & has_words
+    axis_only = ~has_cmd & lines.has_words
     axis_only[lines.name_lines] = False
     if axis_only.any():
         n_ax = int(axis_only.sum())
@@ -204,7 +225,10 @@ def _moves(f: _File, w: Walk, report: ReadReport, params: Parameters) -> dict[st
     move's ``length``, mm."""
     if not w.chunks:
         raise GcodeError(f.name, "no moves (G0/G1/G2/G3) in the file")
-    mv = {key: np.concatenate([c[key] for c in w.chunks]) for key in w.chunks[0]}
+    mv = {}
+    for key in list(w.chunks[0]):  # (each key's pieces let go as soon as they are joined)
+        mv[key] = np.concatenate([c.pop(key) for c in w.chunks])
+    w.chunks.clear()
     report.arcs = int(mv["arc"].sum())
     if report.arcs:
         mv = expand_arcs(mv, f.lines, params.arc_tolerance / MM, f.name, f.buf, f.tok)
