@@ -264,6 +264,10 @@ def main() -> int:
             f"{r['peak_rss_mib']:>6.0f} MiB "
             f"{r['us_per_element_per_sim_s']:>14.3f}"
         )
+    print("\ncheckpoints: wall time with and without (docs/reliability.md)")
+    import checkpoint_cost
+
+    checkpoint_cost.main(["dataset1"], repeats=3)
     return 0
 
 

@@ -151,15 +151,17 @@ class FrameFile:
         with contextlib.suppress(OSError):
             self._file.close()
 
-    def blocks(self, rows: int) -> Iterator[np.ndarray]:
-        """All frames, read ``rows`` at a time (read, not mapped: the pages of a big run
-        would count in the process's memory)."""
+    def saved_frames(self, rows: int) -> Iterator[np.ndarray]:
+        """The frames of the earlier run this one goes on from, read ``rows`` at a time
+        (read, not mapped: the pages of a big run would count in the process's memory)."""
+        count, size = len(self.times), self.n * self.dtype.itemsize
+        if not count:
+            return
         self._file.flush()
-        size = self.n * self.dtype.itemsize
         with open(self.path, "rb") as f:
-            for lo in range(0, len(self.times), rows):
-                k = min(rows, len(self.times) - lo)
-                yield np.frombuffer(f.read(k * size), self.dtype).reshape(k, self.n)
+            for lo in range(0, count, rows):
+                k = min(rows, count - lo)
+                yield from np.frombuffer(f.read(k * size), self.dtype).reshape(k, self.n)
 
 
 def read_frames(path: Path, n: int, dtype: Any, count: int) -> np.ndarray:
@@ -287,4 +289,9 @@ def output_error(output: Path, exc: OSError, saved: float | None) -> OutputError
         if saved is not None
         else ""
     )
-    return OutputError(f"{output}: cannot write ({exc.strerror or exc}){kept}")
+    what = (
+        str(exc)
+        if isinstance(exc, OutputError)
+        else f"{output}: cannot write ({exc.strerror or exc})"
+    )
+    return OutputError(what + kept)

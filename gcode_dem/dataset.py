@@ -163,13 +163,16 @@ class NetCDFSink:
         if not k:
             return
         lo, hi = self._written, self._written + k
-        self._temp[lo:hi, :] = self._buffer[:k]
-        self._nc.variables["time"][lo:hi] = np.asarray(self._times)
-        self._plate[lo:hi] = np.asarray(self._plates)
+        try:
+            self._temp[lo:hi, :] = self._buffer[:k]
+            self._nc.variables["time"][lo:hi] = np.asarray(self._times)
+            self._plate[lo:hi] = np.asarray(self._plates)
+            self._nc.sync()
+        except RuntimeError as exc:  # netCDF4's HDF errors: a full disk, a removed file
+            raise OutputError(f"{self.path}: cannot write ({exc})") from None
         self._written = hi
         self._times.clear()
         self._plates.clear()
-        self._nc.sync()
 
     def finish(
         self, element_vars: Fields, attrs: dict[str, Any], contact_vars: Fields | None = None

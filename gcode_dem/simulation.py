@@ -301,12 +301,7 @@ def _run_streaming(
     )
     watch = _Watch(sink, model.schedule.print_end)
     try:
-        record = _records(model)
-        start = _time.perf_counter()
-        energy, steps = run(model.problem, Observers(watch, record, progress))
-        attrs = schema.result_attrs(model, energy, steps, _time.perf_counter() - start)
-        element_vars = schema.element_vars(model, record)
-        contact_vars = schema.contact_vars(model, record.contacts)
+        attrs, element_vars, contact_vars = _step(model, watch, progress)
     except BaseException as exc:
         sink.abort(exc)
         raise
@@ -314,8 +309,25 @@ def _run_streaming(
     return FileResult(path, attrs, watch.frame)
 
 
+class _Tee:
+    """A frame sink writing to two."""
+
+    def __init__(self, *sinks):  # noqa: ANN002 - FrameSinks
+        self.sinks = sinks
+
+    def write(self, time: float, temperature: np.ndarray, plate_temperature: float) -> None:
+        for sink in self.sinks:
+            sink.write(time, temperature, plate_temperature)
+
+
 class _Checkpointed:
-    """A run writing ``output`` with checkpoints (see :func:`run_to_file`)."""
+    """A run writing ``output`` with checkpoints (see :func:`run_to_file`).
+
+    Frames go both into the NetCDF file (compressed as they come, as without checkpoints)
+    and, raw, into the partial directory: the NetCDF file is not readable after a crash,
+    the raw frames are up to the last checkpoint. A resumed run rebuilds its NetCDF file's
+    first frames from them.
+    """
 
     def __init__(self, model: Model, output: Path, progress, saved: dict | None):  # noqa: ANN001
         from . import checkpoint as ck
@@ -334,9 +346,16 @@ class _Checkpointed:
             )
         except OSError as exc:
             raise ck.output_error(output, exc, None) from None
+        self.sink = schema.NetCDFSink(
+            output,
+            schema.element_coords(model),
+            float32=p.output_float32,
+            complevel=p.output_complevel,
+        )
+        self.watch = _Watch(self.sink, model.schedule.print_end)
         self.record = saved["record"] if saved else _records(model)
         self.wall_before = saved["wall"] if saved else 0.0
-        self.observers = Observers(self.frames, self.record, progress)
+        self.observers = Observers(_Tee(self.frames, self.watch), self.record, progress)
         self.done = saved.get("done") if saved else None
         self.fingerprint = ck.fingerprint(model)
         self.checkpointer = ck.Checkpointer(
@@ -362,9 +381,12 @@ class _Checkpointed:
 
     def run(self) -> FileResult:
         from . import checkpoint as ck
+        from . import dataset as schema
 
         cp = self.checkpointer
         try:
+            for k, frame in enumerate(self.frames.saved_frames(self.sink.rows)):  # (resumed)
+                self.watch.write(self.frames.times[k], frame, self.frames.plates[k])
             if self.done is None:
                 with cp.signals():
                     energy, steps = self.stepping.run()
@@ -372,53 +394,31 @@ class _Checkpointed:
                 self.done = {"energy": energy, "steps": steps, "wall": wall}
                 if cp.saved:  # a kill while writing the result below loses no stepping
                     cp.save(self.model.schedule.end)
-            return self._finish()
+            attrs = schema.result_attrs(
+                self.model, self.done["energy"], self.done["steps"], self.done["wall"]
+            )
+            if self.saved is not None:  # (stepping_wall_time is then of all the run's parts)
+                attrs.update(
+                    resumed_from_time=float(self.saved["time"]), resumed_from_time_units="s"
+                )
+            element_vars = schema.element_vars(self.model, self.record)
+            contact_vars = schema.contact_vars(self.model, self.record.contacts)
         except BaseException as exc:
+            self.sink.abort(exc)
             self.frames.close()
             if not cp.saved:
                 ck.remove_partial(self.output)
-            if isinstance(exc, OSError) and not isinstance(exc, GcodeDemError):
+            if isinstance(exc, OSError):  # (OutputError too: the sink's own)
                 saved = cp.last_time if cp.last_time is not None else self._saved_time()
                 raise ck.output_error(self.output, exc, saved if cp.saved else None) from None
             raise
+        path = self.sink.finish(element_vars, attrs, contact_vars)
+        self.frames.close()
+        ck.remove_partial(self.output)
+        return FileResult(path, attrs, self.watch.frame)
 
     def _saved_time(self) -> float | None:
         return None if self.saved is None else float(self.saved["time"])
-
-    def _finish(self) -> FileResult:
-        """The frames and records into ``output``; the partial directory removed."""
-        import shutil
-
-        from . import dataset as schema
-
-        model, p, done = self.model, self.model.params, self.done
-        attrs = schema.result_attrs(model, done["energy"], done["steps"], done["wall"])
-        times = np.asarray(self.frames.times)
-        k_end = int(np.argmin(np.abs(times - model.schedule.print_end))) if len(times) else -1
-        at_end = np.empty(0)
-        sink = schema.NetCDFSink(
-            self.output,
-            schema.element_coords(model),
-            float32=p.output_float32,
-            complevel=p.output_complevel,
-        )
-        try:
-            k = 0
-            for block in self.frames.blocks(sink.rows):
-                for frame in block:
-                    sink.write(float(times[k]), frame, self.frames.plates[k])
-                    if k == k_end:
-                        at_end = np.array(frame)
-                    k += 1
-            element_vars = schema.element_vars(model, self.record)
-            contact_vars = schema.contact_vars(model, self.record.contacts)
-        except BaseException as exc:
-            sink.abort(exc)
-            raise
-        path = sink.finish(element_vars, attrs, contact_vars)
-        self.frames.close()
-        shutil.rmtree(self.directory, ignore_errors=True)
-        return FileResult(path, attrs, at_end)
 
 
 #: Wall time between two lines of a progress log, s.

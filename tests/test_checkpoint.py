@@ -320,3 +320,32 @@ def test_progress_lines_where_no_terminal(tmp_path, monkeypatch):
     last = lines[-1]
     assert "simulated" in last and "elements deposited" in last and "left" in last
     assert "last checkpoint" in last
+
+
+def test_a_crash_while_writing_the_result_loses_no_stepping(tmp_path, monkeypatch, uninterrupted):
+    from gcode_dem import dataset
+
+    out = tmp_path / "f.nc"
+    ref = uninterrupted("multirate")
+    with monkeypatch.context() as m:
+        crash_after_checkpoint(m, 20.0, float("inf"))
+
+        original = dataset.NetCDFSink.finish
+
+        def finish(self, *args, **kwargs):
+            if self.path == out:  # (the result, not the skeleton)
+                raise Crash
+            return original(self, *args, **kwargs)
+
+        m.setattr(dataset.NetCDFSink, "finish", finish)
+        with pytest.raises(Crash):
+            gd.simulate(gd.rectangle(*PART), params("multirate", 1e6), output=out)
+    saved = ck.load_checkpoint(ck.partial_dir(out))
+    assert "done" in saved and "run" not in saved  # the last checkpoint: stepping over
+    part = gd.open_result(out)
+    assert part.attrs["complete"] == 0 and part.sizes["time"] == ref.sizes["time"]
+    part.close()
+    ds = gd.simulate(gd.rectangle(*PART), params("multirate"), output=out, resume=True)
+    assert_same_result(ds, ref)
+    assert ds.attrs["resumed_from_time"] == pytest.approx(ref.attrs["end_time"])
+    ds.close()
