@@ -75,7 +75,7 @@ def fingerprint(model: Any) -> dict:
         digest.update(f.name.encode())
         if isinstance(value, np.ndarray):
             digest.update(str(value.dtype).encode())
-            digest.update(np.ascontiguousarray(value).tobytes())
+            digest.update(np.ascontiguousarray(value).data)
         else:
             digest.update(repr(value).encode())
     params = {
@@ -137,7 +137,7 @@ class FrameFile:
         self._file.seek(0, os.SEEK_END)
 
     def write(self, time: float, temperature: np.ndarray, plate_temperature: float) -> None:
-        self._file.write(np.asarray(temperature, self.dtype).tobytes())
+        self._file.write(np.ascontiguousarray(temperature, self.dtype).data)  # (no copy)
         self.times.append(time)
         self.plates.append(plate_temperature)
 
