@@ -2,23 +2,31 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
-from .codes import Lines
-from .source import GcodeError, line_text
-from .tokens import Tokens
+from .source import GcodeError
 
 
-def expand_arcs(mv: dict, lines: Lines, tol_mm: float, name: str, buf: bytes, tok: Tokens) -> dict:
-    """Replace each G2/G3 move by chords within ``tol_mm`` of the arc."""
+def expand_arcs(
+    mv: dict,
+    arc_words: list[tuple[np.ndarray, ...]],
+    tol_mm: float,
+    error: Callable[[str, int], GcodeError],
+) -> dict:
+    """Replace each G2/G3 move by chords within ``tol_mm`` of the arc (``arc_words``: the
+    arcs' lines and I, J, R words, :attr:`~gcode_dem.gcode.modal.Walk.arc_words`)."""
     arc = mv["arc"]
     a_idx = np.flatnonzero(arc)
     s, e = mv["start"][a_idx], mv["end"][a_idx]
     cw = mv["cw"][a_idx]
     a_line, a_scale = mv["line"][a_idx], mv["scale"][a_idx]
-    i_ = np.nan_to_num(lines.words["I"][a_line]) * a_scale
-    j_ = np.nan_to_num(lines.words["J"][a_line]) * a_scale
-    r_ = lines.words["R"][a_line] * a_scale
+    lines, ii, jj, rr = (np.concatenate(w) for w in zip(*arc_words, strict=True))
+    at = np.searchsorted(lines, a_line)
+    i_ = np.nan_to_num(ii[at]) * a_scale
+    j_ = np.nan_to_num(jj[at]) * a_scale
+    r_ = rr[at] * a_scale
     # centre from I/J, or from R (positive: the shorter arc)
     centre = s[:, :2] + np.stack([i_, j_], axis=1)
     use_r = ~np.isnan(r_) & (i_ == 0) & (j_ == 0)
@@ -28,13 +36,7 @@ def expand_arcs(mv: dict, lines: Lines, tol_mm: float, name: str, buf: bytes, to
         r = r_[use_r]
         if np.any(q > 2 * np.abs(r) + 1e-9) or np.any(q == 0):
             k = int(a_idx[use_r][np.argmax((q > 2 * np.abs(r) + 1e-9) | (q == 0))])
-            ln = int(mv["line"][k])
-            raise GcodeError(
-                name,
-                "arc radius too small for its end points",
-                ln + 1,
-                line_text(buf, tok.line_start, tok.line_end, ln),
-            )
+            raise error("arc radius too small for its end points", int(mv["line"][k]))
         h = np.sqrt(np.maximum(r**2 - (q / 2) ** 2, 0.0))
         mid = s[use_r, :2] + d / 2
         perp = np.stack([-d[:, 1], d[:, 0]], axis=1) / q[:, None]

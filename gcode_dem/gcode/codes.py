@@ -81,11 +81,6 @@ class Lines:
     is_state: np.ndarray  # (n,) bool: a command of STATE_COMMANDS or a tool change (T)
     has_words: np.ndarray  # (n,) bool: any word at all (a command or not)
 
-    def drop_words(self) -> None:
-        """Let the word values go (once the moves and arcs are read from them)."""
-        self.words, self.present = {}, {}
-        self.number = np.empty(0)
-
 
 def commands(tok: Tokens) -> Lines:
     n = tok.n_lines
@@ -132,17 +127,3 @@ def commands(tok: Tokens) -> Lines:
     has_words = np.zeros(n, bool)
     has_words[tok.line] = True
     return Lines(letter, number, words, present, name_lines, code, is_move, is_state, has_words)
-
-
-def concatenate_lines(parts: list[Lines], first_lines: list[int]) -> Lines:
-    """The :class:`Lines` of consecutive pieces of a file, each starting at ``first_lines``."""
-    if len(parts) == 1:
-        return parts[0]
-    joined = {
-        name: np.concatenate([getattr(p, name) for p in parts])
-        for name in ("letter", "number", "code", "is_move", "is_state", "has_words")
-    }
-    words = {ch: np.concatenate([p.words[ch] for p in parts]) for ch in AXES}
-    present = {ch: np.concatenate([p.present[ch] for p in parts]) for ch in AXES}
-    names = np.concatenate([p.name_lines + l0 for p, l0 in zip(parts, first_lines, strict=True)])
-    return Lines(words=words, present=present, name_lines=names, **joined)

@@ -56,17 +56,28 @@ class Walk:
     jerk: float = 0.0  # mm/s
     plate_events: list[tuple[int, float]] = field(default_factory=list)
     first_extrusion_line: int | None = None
+    #: (lines, I, J, R) of the arcs, a tuple of arrays per chunk that has any
+    arc_words: list[tuple[np.ndarray, ...]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         a = self.params.acceleration * 1e3
         self.accel = {"print": a, "travel": a}
         self.jerk = self.params.junction_speed * 1e3
 
-    def moves(self, idx: np.ndarray, lines: Lines) -> None:
+    def moves(self, idx: np.ndarray, lines: Lines, first_line: int = 0) -> None:
+        """The moves on lines ``idx`` of ``lines``, the piece of the file that starts at
+        line ``first_line``."""
         chunk = _moves(idx, self.st, lines)
+        chunk["line"] = idx + first_line
         self.chunks.append(chunk)
+        if chunk["arc"].any():
+            rows = idx[chunk["arc"]]
+            words = (lines.words[ch][rows] for ch in "IJR")
+            self.arc_words.append((rows + first_line, *words))
         if self.first_extrusion_line is None:
-            ext = chunk["de"] > 0
+            # (as the reader's extrusion: material and motion; a full circle ends where it began)
+            moved = np.any(chunk["end"] != chunk["start"], axis=1) | chunk["arc"]
+            ext = (chunk["de"] > 0) & moved
             if ext.any():
                 self.first_extrusion_line = int(chunk["line"][np.argmax(ext)])
 
@@ -77,8 +88,9 @@ class Walk:
         return before[-1] if before else float("nan")
 
 
-def walk(lines: Lines, params: Parameters) -> Walk:
-    """Walk every state line of ``lines`` in order, the moves between them at once.
+def walk(lines: Lines, w: Walk, first_line: int = 0) -> Walk:
+    """Walk every state line of ``lines`` in order, the moves between them at once, going
+    on from where ``w`` is (``lines`` is the piece of the file from line ``first_line``).
 
     Only the commands that move the coordinate frame (:data:`POSITIONAL`) cut the moves
     into segments: temperatures, fan, dwells and accelerations are events by line, so a
@@ -90,14 +102,13 @@ def walk(lines: Lines, params: Parameters) -> Walk:
     cuts = np.isin(code[events], POSITIONAL_CODES)
     move_lines = np.flatnonzero(lines.is_move)
     bounds = np.searchsorted(move_lines, events[cuts])
-    w = Walk(params)
     prev, k_cut = 0, 0
     for ev, cut in zip(events.tolist(), cuts.tolist(), strict=True):
         if cut:
             b = int(bounds[k_cut])
             k_cut += 1
             if b > prev:
-                w.moves(move_lines[prev:b], lines)
+                w.moves(move_lines[prev:b], lines, first_line)
                 prev = b
         if is_tool[ev]:
             continue
@@ -105,9 +116,9 @@ def walk(lines: Lines, params: Parameters) -> Walk:
         if handler is not None:
             words = {ch: lines.words[ch][ev] for ch in AXES}
             present = {ch: lines.present[ch][ev] for ch in "XYZE"}
-            handler(w, words, present, ev)
+            handler(w, words, present, ev + first_line)
     if len(move_lines) > prev:
-        w.moves(move_lines[prev:], lines)
+        w.moves(move_lines[prev:], lines, first_line)
     return w
 
 

@@ -40,36 +40,41 @@ ZERO_C = 273.15
 Error = Callable[[str, int], GcodeError]  # (message, 0-based line) -> the error to raise
 
 
-def check_settings(lines: Lines, error: Error, ambient: float, tg: float) -> list[str]:
-    """Temperatures and feed rates as written: raises on what cannot be, returns warnings."""
+def check_settings(
+    lines: Lines, error: Error, ambient: float, tg: float
+) -> tuple[int, str, int] | None:
+    """Temperatures and feed rates as written: raises on what cannot be; returns a nozzle
+    set below Tg as (its first line, the warning with ``{line}`` for its number, how many
+    such lines), or None."""
     code, S, F = lines.code, lines.words["S"], lines.words["F"]
-    for codes, what, high in (
-        (NOZZLE_CODES, "nozzle", NOZZLE_MAX_C),
-        (PLATE_CODES, "plate", PLATE_MAX_C),
-    ):
+    bounds = ((NOZZLE_CODES, "nozzle", NOZZLE_MAX_C), (PLATE_CODES, "plate", PLATE_MAX_C))
+    first_bad: list[tuple[int, str]] = []
+    for codes, what, high in bounds:
         rows = np.flatnonzero(np.isin(code, codes) & ~np.isnan(S))
         bad = rows[(S[rows] < 0) | (S[rows] > high)]
         if len(bad):
             value = float(S[bad[0]])
-            raise error(
-                f"{what} temperature {value:g} degC: no printer reaches it (0 to {high:g} degC)",
-                int(bad[0]),
+            message = (
+                f"{what} temperature {value:g} degC: no printer reaches it (0 to {high:g} degC)"
             )
+            first_bad.append((int(bad[0]), message))
     moving = np.isin(code, MOVE_CODES)
     bad = np.flatnonzero(moving & (F <= 0))
     if len(bad):
-        raise error(f"feed rate F{float(F[bad[0]]):g}: zero or negative", int(bad[0]))
-    warnings = []
+        first_bad.append((int(bad[0]), f"feed rate F{float(F[bad[0]]):g}: zero or negative"))
+    if first_bad:
+        line, message = min(first_bad)
+        raise error(message, line)
     rows = np.flatnonzero(np.isin(code, NOZZLE_CODES) & ~np.isnan(S))
     kelvin = S[rows] + ZERO_C
     cold = rows[(kelvin > ambient) & (kelvin < tg)]
-    if len(cold):
-        warnings.append(
-            f"line {cold[0] + 1}: nozzle at {float(S[cold[0]]):g} degC, below the glass "
-            f"transition ({tg - ZERO_C:g} degC): beads deposited at it cannot weld"
-            + (f" ({len(cold)} such lines)" if len(cold) > 1 else "")
-        )
-    return warnings
+    if not len(cold):
+        return None
+    message = (
+        f"line {{line}}: nozzle at {float(S[cold[0]]):g} degC, below the glass transition "
+        f"({tg - ZERO_C:g} degC): beads deposited at it cannot weld"
+    )
+    return int(cold[0]), message, len(cold)
 
 
 def check_layers(

@@ -25,14 +25,13 @@ from .codes import (
     Lines,
     command_counts,
     commands,
-    concatenate_lines,
 )
 from .layers import layers_of
 from .modal import Walk, walk
 from .plausible import check_extrusion, check_layers, check_settings
 from .source import GcodeError, check_text, line_text, load
 from .timing import header_time, trapezoid_times
-from .tokens import Tokens, bad_words_only, concatenate_tokens, tokenise
+from .tokens import Tokens, tokenise
 
 MM = 1e-3
 #: Coordinates beyond this (mm, after unit conversion) imply wrong units: no printer is 10 m.
@@ -69,19 +68,72 @@ class ReadReport:
 
 @dataclass
 class _File:
-    """A loaded, tokenised file: its bytes, name, tokens, commands and settings."""
+    """A loaded file: its bytes, name and settings; once walked, its lines' byte ranges
+    and command codes (all a later stage needs of the text)."""
 
     buf: bytes
     name: str
+    settings: dict[str, str]
+    n_lines: int = 0
+    line_start: np.ndarray | None = None  # (n_lines,) byte offsets
+    line_end: np.ndarray | None = None
+    code: np.ndarray | None = None  # (n_lines,) command codes
+
+    def text(self, ln: int) -> str:
+        return line_text(self.buf, self.line_start, self.line_end, ln)
+
+    def error(self, message: str, ln: int) -> GcodeError:
+        return GcodeError(self.name, message, ln + 1, self.text(ln))
+
+
+@dataclass
+class _Piece:
+    """A piece of the file (whole lines), tokenised: its lines from ``first_line`` on."""
+
+    f: _File
+    buf: bytes
+    first_line: int
     tok: Tokens
     lines: Lines
-    settings: dict[str, str]
 
     def text(self, ln: int) -> str:
         return line_text(self.buf, self.tok.line_start, self.tok.line_end, ln)
 
     def error(self, message: str, ln: int) -> GcodeError:
-        return GcodeError(self.name, message, ln + 1, self.text(ln))
+        return GcodeError(self.f.name, message, self.first_line + ln + 1, self.text(ln))
+
+
+@dataclass
+class _Scan:
+    """What the pieces' checks add up to (warnings with their first line and count)."""
+
+    macros: Counter = field(default_factory=Counter)
+    macro_lines: int = 0
+    counts: dict[str, list[int]] = field(default_factory=dict)  # kind -> [count, first]
+    cold_nozzle: str = ""
+
+    def count(self, kind: str, n: int, first: int) -> None:
+        if n:
+            entry = self.counts.setdefault(kind, [0, first])
+            entry[0] += n
+
+    def warnings(self) -> list[str]:
+        out = []
+        if "axis_only" in self.counts:
+            n, first = self.counts["axis_only"]
+            out.append(
+                f"{n} line(s) with words but no G/M command skipped (first: line {first + 1})"
+            )
+        if "bad" in self.counts:
+            n, first = self.counts["bad"]
+            out.append(
+                f"{n} line(s) of ignored commands with unreadable words skipped "
+                f"(first: line {first + 1})"
+            )
+        if self.cold_nozzle:
+            n = self.counts["cold"][0]
+            out.append(self.cold_nozzle + (f" ({n} such lines)" if n > 1 else ""))
+        return out
 
 
 def read_gcode(
@@ -113,22 +165,19 @@ def read_gcode_report(
     """
     params = params or Parameters()
     f = _open(source)
-    report = ReadReport(source=f.name, lines=f.tok.n_lines)
+    report = ReadReport(source=f.name)
     report.flavor = f.settings.get("flavor", "")
     report.volumetric = report.flavor.lower() == "ultigcode"
+    w = _walk_pieces(f, report, params)
+    report.lines = f.n_lines
     if not f.buf.endswith(b"\n"):
-        last = f.text(f.tok.n_lines - 1)
-        report.warnings.append(
-            f"file does not end with a newline; last line may be truncated: {last.strip()[:60]!r}"
+        last = f.text(f.n_lines - 1)
+        report.warnings.insert(
+            0,
+            f"file does not end with a newline; last line may be truncated: {last.strip()[:60]!r}",
         )
-    _classify(f, report)
-    report.warnings += check_settings(
-        f.lines, f.error, params.ambient_temperature, params.glass_transition_temperature
-    )
-    w = walk(f.lines, params)
     _walk_report(w, report)
     mv = _moves(f, w, report, params)
-    f.lines.drop_words()  # (what the moves are made of: 100 bytes a line no stage needs now)
     extruding = (mv["de"] > 0) & (mv["length"] > 0)
     if not extruding.any():
         raise GcodeError(f.name, "no extrusion: no move adds material (net positive E with motion)")
@@ -141,61 +190,91 @@ def read_gcode_report(
 def _open(source: str | Path | BinaryIO | TextIO) -> _File:
     buf, name = load(source)
     check_text(buf, name)
-    tok, lines = _read_pieces(buf, name)
-    return _File(buf, name, tok, lines, _settings(buf))
+    return _File(buf, name, _settings(buf))
 
 
-#: The tokeniser's working arrays take some 20 bytes per byte of text: it reads the file in
-#: pieces of about this many bytes (cut at line ends), keeping of each only its commands.
+#: The tokeniser's working arrays take some 20 bytes per byte of text and the per-line
+#: command table some 130 bytes a line: the reader takes the file in pieces of about this
+#: many bytes (cut at line ends), checks and walks each, and keeps only its moves.
 PIECE_BYTES = 2 << 20
 
 
-def _read_pieces(buf: bytes, name: str) -> tuple[Tokens, Lines]:
-    """Tokens (malformed words only) and commands of ``buf``, piece by piece."""
-    tokens, lines, first_lines = [], [], []
+def _walk_pieces(f: _File, report: ReadReport, params: Parameters) -> Walk:
+    """Tokenise, check and walk ``f`` piece by piece; fills ``f``'s line tables."""
+    buf, w, scan = f.buf, Walk(params), _Scan()
+    starts, ends, codes = [], [], []
     start = first_line = 0
     while start < len(buf):
         end = buf.rfind(b"\n", start, start + PIECE_BYTES) + 1
         if end <= start or start + PIECE_BYTES >= len(buf):  # (a line longer than a piece)
             cut = buf.find(b"\n", start + PIECE_BYTES)
             end = len(buf) if cut < 0 or start + PIECE_BYTES >= len(buf) else cut + 1
-        tok = tokenise(buf[start:end] if (start, end) != (0, len(buf)) else buf, name)
-        lines.append(commands(tok))
-        tokens.append(bad_words_only(tok, start, first_line))
-        first_lines.append(first_line)
+        text = buf[start:end] if (start, end) != (0, len(buf)) else buf
+        tok = tokenise(text, f.name)
+        piece = _Piece(f, text, first_line, tok, commands(tok))
+        _check_piece(piece, report, scan, params)
+        walk(piece.lines, w, first_line)
+        starts.append(tok.line_start + start)
+        ends.append(tok.line_end + start)
+        codes.append(piece.lines.code.astype(np.int32))
         start, first_line = end, first_line + tok.n_lines
-    return concatenate_tokens(tokens), concatenate_lines(lines, first_lines)
+    offset = np.int32 if len(buf) < 2**31 - 1 else np.int64
+    f.line_start = np.concatenate(starts).astype(offset)
+    f.line_end = np.concatenate(ends).astype(offset)
+    f.code, f.n_lines = np.concatenate(codes), first_line
+    for k, v in scan.macros.items():
+        report.ignored[f"macro {k}"] += v
+    report.warnings += scan.warnings()
+    return w
 
 
-def _classify(f: _File, report: ReadReport) -> None:
+def _check_piece(piece: _Piece, report: ReadReport, scan: _Scan, params: Parameters) -> None:
+    """The piece's commands counted and checked; of its errors, the first in the file."""
+    errors = []
+    for check in (
+        lambda: _classify(piece, report, scan),
+        lambda: _plausible(piece, scan, params),
+    ):
+        try:
+            check()
+        except GcodeError as exc:
+            errors.append(exc)
+    if errors:
+        raise min(errors, key=lambda e: e.line if e.line is not None else 0)
+
+
+def _plausible(piece: _Piece, scan: _Scan, params: Parameters) -> None:
+    cold = check_settings(
+        piece.lines, piece.error, params.ambient_temperature, params.glass_transition_temperature
+    )
+    if cold is not None:
+        line, message, n = cold
+        scan.count("cold", n, piece.first_line + line)
+        scan.cold_nozzle = scan.cold_nozzle or message.format(line=piece.first_line + line + 1)
+
+
+def _classify(piece: _Piece, report: ReadReport, scan: _Scan) -> None:
     """Count commands (known and ignored, macros by name), warn of lines without a command,
     refuse malformed words and numbers on executed commands."""
-    lines, tok = f.lines, f.tok
+    lines, tok, first = piece.lines, piece.tok, piece.first_line
     code = lines.code
     known = lines.is_move | lines.is_state
     has_cmd = lines.letter > 0
-    report.commands = command_counts(code[has_cmd])
-    report.ignored = command_counts(code[has_cmd & ~known])
-    if len(lines.name_lines):
-        macro = Counter()
-        for ln in lines.name_lines[:10000]:
-            text = f.text(int(ln)).split(";")[0].split()
-            macro[text[0].upper() if text else "?"] += 1
-        for k, v in macro.items():
-            report.ignored[f"macro {k}"] += v
+    report.commands += command_counts(code[has_cmd])
+    report.ignored += command_counts(code[has_cmd & ~known])
+    for ln in lines.name_lines[: max(0, 10000 - scan.macro_lines)]:
+        text = piece.text(int(ln)).split(";")[0].split()
+        scan.macros[text[0].upper() if text else "?"] += 1
+    scan.macro_lines += len(lines.name_lines)
     axis_only = ~has_cmd & lines.has_words
     axis_only[lines.name_lines] = False
     if axis_only.any():
-        n_ax = int(axis_only.sum())
-        first = int(np.flatnonzero(axis_only)[0])
-        report.warnings.append(
-            f"{n_ax} line(s) with words but no G/M command skipped (first: line {first + 1})"
-        )
+        scan.count("axis_only", int(axis_only.sum()), first + int(np.flatnonzero(axis_only)[0]))
     # names on executed commands ('G1 Xnan', 'G1 Xabc') are malformed words
     if len(tok.name_line):
         named = tok.name_line[known[tok.name_line]]
         if len(named):
-            raise f.error("malformed word (letters where a number belongs)", int(named.min()))
+            raise piece.error("malformed word (letters where a number belongs)", int(named.min()))
     # malformed numbers: fatal on the commands we execute, skipped elsewhere
     if tok.bad.any():
         bad_lines = tok.line[tok.bad]
@@ -203,14 +282,11 @@ def _classify(f: _File, report: ReadReport) -> None:
         if fatal.any():
             i = int(np.flatnonzero(tok.bad)[np.argmax(fatal)])
             ln = int(tok.line[i])
-            text = f.text(ln)
+            text = piece.text(ln)
             start = int(tok.offset[i] - tok.line_start[ln])
             word = text[start:].split()[0] if text[start:].split() else text[start:]
-            raise f.error(f"malformed, NaN or infinite number in {word!r}", ln)
-        report.warnings.append(
-            f"{len(np.unique(bad_lines))} line(s) of ignored commands with unreadable words "
-            f"skipped (first: line {int(bad_lines.min()) + 1})"
-        )
+            raise piece.error(f"malformed, NaN or infinite number in {word!r}", ln)
+        scan.count("bad", len(np.unique(bad_lines)), first + int(bad_lines.min()))
 
 
 def _walk_report(w: Walk, report: ReadReport) -> None:
@@ -231,7 +307,7 @@ def _moves(f: _File, w: Walk, report: ReadReport, params: Parameters) -> dict[st
     w.chunks.clear()
     report.arcs = int(mv["arc"].sum())
     if report.arcs:
-        mv = expand_arcs(mv, f.lines, params.arc_tolerance / MM, f.name, f.buf, f.tok)
+        mv = expand_arcs(mv, w.arc_words, params.arc_tolerance / MM, f.error)
     end = mv["end"]
     if np.abs(end).max() > MAX_COORDINATE_MM:
         i = int(np.argmax(np.abs(end).max(axis=1) > MAX_COORDINATE_MM))
@@ -303,6 +379,8 @@ def _timing(
 
 def _toolpath(f: _File, mv: dict[str, np.ndarray], w: Walk, report: ReadReport) -> Toolpath:
     """Layers, temperatures, fan and features per move; one continuous polyline."""
+    for done in ("seg", "de", "arc", "cw", "scale"):  # (let go: 43 bytes a move)
+        mv.pop(done, None)
     start, end, extruding = mv["start"], mv["end"], mv["extruding"]
     volume_mm3, feed, duration = mv["volume_mm3"], mv["feed"], mv["duration"]
     layer, layer_height, spiral, sequential = layers_of(
@@ -312,12 +390,17 @@ def _toolpath(f: _File, mv: dict[str, np.ndarray], w: Walk, report: ReadReport) 
     _check_geometry(f, mv, layer, layer_height, spiral, report)
     nozzle = _events_to_moves(w.nozzle_events, mv["line"], np.nan)
     fan = _events_to_moves(w.fan_events, mv["line"], 0.0)
-    feature_names, feature = _features(f.buf, f.tok, mv["line"])
+    feature_names, feature = _features(f.buf, f.line_end, mv["line"])
     report.moves = len(mv["length"])
     report.extrusion_moves = int(extruding.sum())
-    cols = [np.concatenate([start[extruding, i], end[extruding, i]]) for i in range(3)]
-    report.extents_mm = np.array([[c.min() for c in cols], [c.max() for c in cols]])
-    _check_cut_off(report, f.lines.code, mv["line"], extruding, f.tok.n_lines)
+    ext = np.flatnonzero(extruding)
+    report.extents_mm = np.array(
+        [
+            [min(start[ext, i].min(), end[ext, i].min()) for i in range(3)],
+            [max(start[ext, i].max(), end[ext, i].max()) for i in range(3)],
+        ]
+    )
+    _check_cut_off(report, f.code, mv["line"], extruding, f.n_lines)
     # where a move does not start at the last end (G28 homing) a zero-time travel joins them
     jump = np.flatnonzero(np.any(start[1:] != end[:-1], axis=1)) + 1
     if len(jump):
@@ -418,7 +501,9 @@ def _events_to_moves(
     return np.where(k >= 0, ev_val[np.maximum(k, 0)], initial)
 
 
-def _features(buf: bytes, tok: Tokens, move_line: np.ndarray) -> tuple[tuple[str, ...], np.ndarray]:
+def _features(
+    buf: bytes, line_end: np.ndarray, move_line: np.ndarray
+) -> tuple[tuple[str, ...], np.ndarray]:
     tags = [
         (m.start(), m.group(1).decode("utf-8", "replace").strip())
         for m in re.finditer(rb";\s*(?:TYPE|FEATURE):\s*([^\r\n]*)", buf)
@@ -426,7 +511,7 @@ def _features(buf: bytes, tok: Tokens, move_line: np.ndarray) -> tuple[tuple[str
     if not tags:
         return (), np.full(len(move_line), -1, np.int16)
     pos = np.array([t[0] for t in tags])
-    tag_line = np.searchsorted(tok.line_end, pos)
+    tag_line = np.searchsorted(line_end, pos)
     names = sorted({t[1] for t in tags})
     codes = np.array([names.index(t[1]) for t in tags], np.int16)
     k = np.searchsorted(tag_line, move_line, side="right") - 1

@@ -25,39 +25,6 @@ class Tokens:
     name_line: np.ndarray  # line of each name (letters glued together)
 
 
-def bad_words_only(tok: Tokens, first_byte: int, first_line: int) -> Tokens:
-    """What later stages need of a piece's tokens once its commands are read: the lines'
-    byte ranges, names, and the malformed words (the rest is 30-40 bytes a word); byte
-    offsets and lines shifted to the whole file's (the piece starts at ``first_byte``,
-    ``first_line``)."""
-    bad = tok.bad
-    return Tokens(
-        tok.line[bad] + first_line,
-        tok.letter[bad],
-        tok.value[bad],
-        tok.n_lines,
-        (tok.line_start + first_byte).astype(_offset_type(first_byte + tok.line_end[-1:])),
-        (tok.line_end + first_byte).astype(_offset_type(first_byte + tok.line_end[-1:])),
-        bad[bad],
-        tok.offset[bad] + first_byte,
-        tok.name_line + first_line,
-    )
-
-
-def _offset_type(last: np.ndarray) -> type:
-    """Byte offsets in 4 bytes where the file is under 2 GiB (16 bytes a line less)."""
-    return np.int32 if len(last) == 0 or int(last[0]) < 2**31 - 1 else np.int64
-
-
-def concatenate_tokens(parts: list[Tokens]) -> Tokens:
-    """The tokens of consecutive pieces (already shifted: :func:`bad_words_only`)."""
-    if len(parts) == 1:
-        return parts[0]
-    names = ("line", "letter", "value", "line_start", "line_end", "bad", "offset", "name_line")
-    joined = {name: np.concatenate([getattr(p, name) for p in parts]) for name in names}
-    return Tokens(n_lines=sum(p.n_lines for p in parts), **joined)
-
-
 _IS_NUMBER_CHAR = np.zeros(256, bool)
 _IS_NUMBER_CHAR[np.frombuffer(b"0123456789.+-", np.uint8)] = True
 _NUMBER = re.compile(rb"[-+]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][-+]?[0-9]+)?")
