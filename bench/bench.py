@@ -264,10 +264,17 @@ def main() -> int:
             f"{r['peak_rss_mib']:>6.0f} MiB "
             f"{r['us_per_element_per_sim_s']:>14.3f}"
         )
-    print("\ncheckpoints: wall time with and without (docs/reliability.md)")
+    print("\ncheckpoints: time spent on them inside a run, and wall time with and without")
+    for interval in ("60", "10"):  # (fresh processes: the measurement patches the module)
+        cmd = [sys.executable, str(Path(__file__).with_name("checkpoint_work.py"))]
+        print(
+            subprocess.run(
+                [*cmd, "dataset1", interval], capture_output=True, text=True, check=True
+            ).stdout.strip()
+        )
     import checkpoint_cost
 
-    checkpoint_cost.main(["dataset1"], repeats=3)
+    checkpoint_cost.main(["dataset1"], repeats=5)
     return 0
 
 

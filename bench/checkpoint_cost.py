@@ -1,7 +1,7 @@
 """What checkpointing costs (issue "never lose a long run"): wall time and peak RSS of
 `gcode-dem rectangle` with checkpoints at the default interval (60 s), with one every 10 s,
 and without (`checkpoint_interval = 0`: frames straight into the NetCDF file), each in a
-fresh process, one after the other. Sizes: `dataset1` (1,500 elements), `LxRxC` blocks.
+fresh process, the three interleaved. Sizes: `dataset1` (1,500 elements), `LxRxC` blocks.
 
 `make bench` runs dataset 1, `make bench-large` the 24,500- and 125,000-element blocks."""
 
@@ -35,10 +35,11 @@ def main(cases: list[str], repeats: int = 2) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         out = f"{tmp}/r.nc"
         for case in cases:
-            best = {}
-            for interval in (0, 60, 10):
-                runs = [run(case, interval, out) for _ in range(repeats)]
-                best[interval] = (min(w for w, _ in runs), max(r for _, r in runs))
+            runs: dict[int, list] = {0: [], 60: [], 10: []}
+            for _ in range(repeats):  # interleaved: the machine's speed drifts over minutes
+                for interval, got in runs.items():
+                    got.append(run(case, interval, out))
+            best = {i: (min(w for w, _ in r), max(m for _, m in r)) for i, r in runs.items()}
             cost = best[60][0] / best[0][0] - 1
             cells = [f"{best[i][0]:.2f} s, {best[i][1]:.0f} MiB" for i in (0, 60, 10)]
             print(f"| {case} | {' | '.join(cells)} | {100 * cost:+.1f} % |", flush=True)

@@ -1,7 +1,7 @@
 """The long cases (`make bench-large`, about 30 minutes): the 24,500-element block's accuracy
 against a fine explicit reference at every frame, the same for thin layers (0.2 and 0.1 mm;
 alone: `python bench/large.py --thin`), the scaling rows of the 24,500- and 125,000-element
-blocks, each in a fresh process, and what checkpoints cost on both."""
+blocks, each in a fresh process, and the time checkpoints take in both."""
 
 from __future__ import annotations
 
@@ -99,11 +99,10 @@ def main() -> int:
             f"peak RSS {r['peak_rss_mib']:.0f} MiB, {r['us_per_element_per_sim_s']:.3f} us per "
             "element per simulated s"
         )
-    print("\ncheckpoints: wall time with and without (docs/reliability.md)")
-    sys.path.insert(0, str(BENCH.parent))
-    import checkpoint_cost
-
-    checkpoint_cost.main(["20x35x35", "50x50x50"], repeats=1)
+    print("\ncheckpoints: time spent on them inside a run (docs/reliability.md)")
+    for case in ("20x35x35", "50x50x50"):
+        cmd = [sys.executable, str(BENCH.with_name("checkpoint_work.py")), case, "60"]
+        print(subprocess.run(cmd, capture_output=True, text=True, check=True).stdout.strip())
     return 0
 
 
