@@ -14,7 +14,9 @@ directory ``OUT.partial`` (the naming convention :func:`partial_dir`; docs/relia
   attributes), written at the first checkpoint; with the two above it is a readable
   partial result (:func:`gcode_dem.dataset.open_result`).
 
-At the end the frames go into ``OUT`` (NetCDF, compressed) and the directory is removed.
+The frames also go into ``OUT``'s temporary NetCDF file as they come (compressed), which
+is renamed to ``OUT`` at the end and the directory removed; a resumed run rebuilds that
+file's first frames from ``frames.bin``.
 A checkpoint belongs to one input and one set of parameters (:func:`fingerprint`).
 Checkpoint files are pickles: resume only your own runs' checkpoints.
 """

@@ -269,7 +269,7 @@ def run_to_file(
         raise OutputError(f"{output}: is a directory")
     if not output.parent.is_dir():
         raise OutputError(f"{output}: directory {output.parent} does not exist")
-    saved = None
+    saved = fingerprint = None
     if resume:
         directory = ck.partial_dir(output)
         saved = ck.load_checkpoint(directory)
@@ -279,14 +279,15 @@ def run_to_file(
                 stacklevel=2,
             )
         else:
-            ck.check_fingerprint(saved["fingerprint"], ck.fingerprint(model), directory)
+            fingerprint = ck.fingerprint(model)  # (hashed once: the run keeps it)
+            ck.check_fingerprint(saved["fingerprint"], fingerprint, directory)
     if saved is None:
         ck.remove_partial(output)  # what a dead run of the same output left
     if log is not None:
         progress = _ProgressLog(model, log, progress, saved)
     if model.params.checkpoint_interval == 0 and saved is None:
         return _run_streaming(model, output, progress)
-    return _Checkpointed(model, output, progress, saved).run()
+    return _Checkpointed(model, output, progress, saved, fingerprint).run()
 
 
 def _run_streaming(
@@ -329,7 +330,14 @@ class _Checkpointed:
     first frames from them.
     """
 
-    def __init__(self, model: Model, output: Path, progress, saved: dict | None):  # noqa: ANN001
+    def __init__(
+        self,
+        model: Model,
+        output: Path,
+        progress,  # noqa: ANN001 - a progress callback
+        saved: dict | None,
+        fingerprint: dict | None = None,
+    ):
         from . import checkpoint as ck
         from . import dataset as schema
 
@@ -357,7 +365,7 @@ class _Checkpointed:
         self.wall_before = saved["wall"] if saved else 0.0
         self.observers = Observers(_Tee(self.frames, self.watch), self.record, progress)
         self.done = saved.get("done") if saved else None
-        self.fingerprint = ck.fingerprint(model)
+        self.fingerprint = fingerprint or ck.fingerprint(model)
         self.checkpointer = ck.Checkpointer(
             directory,
             p.checkpoint_interval or math.inf,
@@ -409,16 +417,17 @@ class _Checkpointed:
             if not cp.saved:
                 ck.remove_partial(self.output)
             if isinstance(exc, OSError):  # (OutputError too: the sink's own)
-                saved = cp.last_time if cp.last_time is not None else self._saved_time()
-                raise ck.output_error(self.output, exc, saved if cp.saved else None) from None
+                kept = (
+                    None  # (the time of the checkpoint kept: this run's last, or the one resumed)
+                )
+                if cp.saved:
+                    kept = cp.last_time if cp.last_time is not None else float(self.saved["time"])
+                raise ck.output_error(self.output, exc, kept) from None
             raise
         path = self.sink.finish(element_vars, attrs, contact_vars)
         self.frames.close()
         ck.remove_partial(self.output)
         return FileResult(path, attrs, self.watch.frame)
-
-    def _saved_time(self) -> float | None:
-        return None if self.saved is None else float(self.saved["time"])
 
 
 #: Wall time between two lines of a progress log, s.
