@@ -10,10 +10,12 @@ from ._version import __version__
 from .bonds import bond_summary, reptation_time  # noqa: E402
 from .dataset import open_result, save  # noqa: E402
 from .errors import GcodeDemError, OutputError, ParameterError  # noqa: E402
+from .export import export  # noqa: E402
 from .gcode import GcodeError, read_gcode  # noqa: E402
 from .parameters import Parameters  # noqa: E402
 from .simulation import build_model, run_model, simulate  # noqa: E402
 from .toolpath import PAPER_DATASETS, Toolpath, paper_dataset, rectangle, write_gcode  # noqa: E402
+from .view import view  # noqa: E402
 
 __all__ = [
     "PAPER_DATASETS",
@@ -26,6 +28,7 @@ __all__ = [
     "__version__",
     "bond_summary",
     "build_model",
+    "export",
     "open_result",
     "paper_dataset",
     "read_gcode",
@@ -34,5 +37,6 @@ __all__ = [
     "run_model",
     "save",
     "simulate",
+    "view",
     "write_gcode",
 ]

@@ -41,3 +41,13 @@ def atomic_path(path: Path) -> Iterator[Path]:
         if isinstance(exc, OSError) and not isinstance(exc, OutputError):
             raise OutputError(f"{path}: cannot write ({exc.strerror or exc})") from None
         raise
+
+
+@contextlib.contextmanager
+def atomic_paths(paths: list[Path]) -> Iterator[list[Path]]:
+    """:func:`atomic_path` for files that belong together (a file and its data file):
+    all are renamed into place once every one is written, or none is."""
+    with contextlib.ExitStack() as stack:
+        temps = [stack.enter_context(atomic_path(Path(p))) for p in paths]
+        yield temps
+    # (ExitStack renames in reverse order: the file naming the others appears last)

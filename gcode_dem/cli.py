@@ -1,4 +1,4 @@
-"""Command line: ``gcode-dem rectangle | simulate | inspect | bonds | plot``.
+"""Command line: ``gcode-dem rectangle | simulate | inspect | bonds | plot | export | view``.
 
 Every user error ends with one line ``gcode-dem: error: ...`` on stderr and exit
 status 2; no traceback.
@@ -130,7 +130,57 @@ def build_parser() -> argparse.ArgumentParser:
     )
     plot.add_argument("result", metavar="OUT.nc")
     plot.add_argument("-o", "--output", required=True, metavar="DIR", help="directory for PNGs")
+    _export_parsers(sub)
     return parser
+
+
+def _export_parsers(sub) -> None:  # noqa: ANN001 - argparse's subparsers action
+    export = sub.add_parser(
+        "export",
+        help="write a result for ParaView (.xdmf, .pvd, .vtu) or a 3D viewer (.ply, .glb)",
+        description="Export a saved result. .xdmf (or .xmf): ParaView time series of bead "
+        "boxes and contact lines, temperatures referenced in the result, not copied. "
+        ".pvd: the same as one .vtu per frame (small parts). .vtu: one frame. .ply, .glb, "
+        ".gltf: a mesh of bead boxes (or with --points a point cloud) coloured by one "
+        "quantity, its colour bar range in the file's metadata.",
+    )
+    export.add_argument("result", metavar="OUT.nc")
+    export.add_argument("-o", "--output", required=True, metavar="FILE", help="file to write")
+    export.add_argument(
+        "--quantity",
+        help="meshes: what colours them: temperature (default), time_above_tg, "
+        "reheat_peak_temperature, deposition_time, layer, healing, bond_time (healing and "
+        "bond time: each element's weakest contact)",
+    )
+    export.add_argument(
+        "--time",
+        type=float,
+        metavar="SECONDS",
+        help="one frame (.vtu, meshes): the frame nearest this time (default: end of printing)",
+    )
+    export.add_argument("--points", action="store_true", help="meshes: a point per element")
+    export.add_argument(
+        "--every", type=int, default=1, metavar="K", help="time series: every K-th frame"
+    )
+    export.add_argument(
+        "--copy", action="store_true", help=".xdmf: copy the temperatures into the .h5 file"
+    )
+
+    view = sub.add_parser(
+        "view",
+        help="write one self-contained HTML page of a result",
+        description="A page that opens in any browser without a network: the part in 3D "
+        "coloured by temperature with a time slider, per-element and per-contact results, "
+        "histories of picked elements. Big parts are decimated (every k-th element).",
+    )
+    view.add_argument("result", metavar="OUT.nc")
+    view.add_argument("-o", "--output", required=True, metavar="PAGE.html", help="page to write")
+    view.add_argument(
+        "--max-points", type=int, default=30_000, metavar="N", help="elements drawn (30000)"
+    )
+    view.add_argument(
+        "--max-frames", type=int, default=150, metavar="N", help="frames on the slider (150)"
+    )
 
 
 def _parameters(args: argparse.Namespace) -> Parameters:
@@ -433,6 +483,34 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_export(args: argparse.Namespace) -> int:
+    from .export import Result, export
+
+    with Result(args.result) as r:
+        _say_if_partial(args.result, r.ds)
+        options = {"quantity": args.quantity, "time": args.time, "points": args.points}
+        paths = export(r, args.output, **options, every=args.every, copy=args.copy)
+        sizes = f"{r.n_elements} elements, {r.n_contacts} contacts, {len(r.times)} frames"
+    print(f"wrote {', '.join(map(str, paths))} ({sizes})")
+    return 0
+
+
+def _cmd_view(args: argparse.Namespace) -> int:
+    from .export import Result
+    from .view import Budget, view
+
+    budget = Budget(max_points=args.max_points, max_frames=args.max_frames)
+    with Result(args.result) as r:
+        _say_if_partial(args.result, r.ds)
+        shown = view(r, args.output, budget)
+    every = f", every {shown['every']}th" if shown["every"] > 1 else ""
+    print(
+        f"wrote {args.output}: {shown['elements_shown']} of {shown['elements']} elements"
+        f"{every}, {shown['frames_shown']} of {shown['frames']} frames"
+    )
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -442,6 +520,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "inspect": _cmd_inspect,
         "bonds": _cmd_bonds,
         "plot": _cmd_plot,
+        "export": _cmd_export,
+        "view": _cmd_view,
     }
     from .checkpoint import Interrupted
 

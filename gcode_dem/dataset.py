@@ -26,6 +26,7 @@ import numpy as np
 from ._version import __version__
 from .atomic import atomic_path
 from .contacts import FACES, KINDS
+from .elements import bead_width
 from .errors import GcodeDemError, OutputError
 from .stepping.driver import method_name
 from .stepping.events import INSTANT_NAMES
@@ -390,7 +391,8 @@ def element_coords(model: Any) -> Fields:
 
 
 def element_vars(model: Any, record: Any) -> Fields:
-    """Per-element results: an :class:`~gcode_dem.records.ElementRecord`'s, plate contact."""
+    """Per-element results (an :class:`~gcode_dem.records.ElementRecord`'s), plate contact
+    and the bead each element stands for (what :mod:`gcode_dem.export` draws)."""
     return {
         **record_vars(record),
         "plate_contact": (
@@ -398,6 +400,21 @@ def element_vars(model: Any, record: Any) -> Fields:
             "1",
             "1 where the element's down face lies on the build plate",
         ),
+        **bead_vars(model.elements),
+    }
+
+
+def bead_vars(elements: Any) -> Fields:
+    """The box of road each element stands for: its share of the road's length, the
+    bead's width and height, and the road's direction there."""
+    t = elements.tangent
+    return {
+        "bead_length": (elements.spacing, "m", "length of road the element stands for"),
+        "bead_width": (bead_width(elements), "m", "bead width (extruded cross-section / height)"),
+        "bead_height": (elements.height, "m", "bead height (layer height)"),
+        "direction_x": (t[:, 0], "1", "road direction at the element, x"),
+        "direction_y": (t[:, 1], "1", "road direction at the element, y"),
+        "direction_z": (t[:, 2], "1", "road direction at the element, z"),
     }
 
 

@@ -146,3 +146,15 @@ def place_elements(toolpath: Toolpath) -> Elements:
         first_in_road=first_in_road,
         last_in_road=last_in_road,
     )
+
+
+def bead_width(elements: Elements) -> np.ndarray:
+    """Bead width of each element, m: extruded cross-section over layer height.
+
+    At least the layer height (the paper's sphere, whose width is its height) and at most
+    four layer heights (a blob of over-extrusion is not a wider road).
+    """
+    with np.errstate(divide="ignore", invalid="ignore"):
+        width = elements.volume / (elements.spacing * elements.height)
+    width = np.where(np.isfinite(width), width, elements.height)
+    return np.clip(width, elements.height, 4 * elements.height)

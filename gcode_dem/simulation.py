@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, BinaryIO, TextIO
 import numpy as np
 
 from .contacts import Contacts, find_contacts
-from .elements import Elements, place_elements
+from .elements import Elements, bead_width, place_elements
 from .errors import GcodeDemError, OutputError
 from .network import Network, build_network
 from .parameters import FRAME_SPACING_COOLING, FRAME_SPACING_PRINTING, Parameters
@@ -65,18 +65,6 @@ class Model:
             self.time_step,
             self.convection,
         )
-
-
-def bead_width(elements: Elements) -> np.ndarray:
-    """Bead width of each element, m: extruded cross-section over layer height.
-
-    At least the layer height (the paper's sphere, whose width is its height) and at most
-    four layer heights (a blob of over-extrusion is not a wider road).
-    """
-    with np.errstate(divide="ignore", invalid="ignore"):
-        width = elements.volume / (elements.spacing * elements.height)
-    width = np.where(np.isfinite(width), width, elements.height)
-    return np.clip(width, elements.height, 4 * elements.height)
 
 
 def build_model(toolpath: Toolpath, params: Parameters | None = None) -> Model:
