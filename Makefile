@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test check bench bench-large bench-memory fuzz clean
+.PHONY: demo test check bench bench-large bench-memory bench-export browser screenshots fuzz clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -21,10 +21,30 @@ demo: $(STAMP)
 	@$(BIN)/gcode-dem simulate samples/prusa_box4x10x2.4_lh0.4_abs_rect100.gcode -o out/prusa_box.nc --quiet
 	@$(BIN)/gcode-dem plot out/prusa_box.nc -o out/prusa_box > /dev/null
 	@$(BIN)/gcode-dem bonds out/prusa_box.nc --weakest 5 --csv out/prusa_box_bonds.csv
+	@$(BIN)/gcode-dem export out/prusa_box.nc -o out/prusa_box.xdmf
+	@$(BIN)/gcode-dem view out/prusa_box.nc -o out/prusa_box.html
 	@echo "figures: out/dataset{1,2,3}/*.png, out/prusa_box/*.png (bonds.png: bond times)"
+	@echo "ParaView: out/prusa_box.xdmf; browser: out/prusa_box.html"
 
-test: $(STAMP)
+# the HTML page's test opens it in Debian's chromium: installed here when missing (root
+# and apt-get needed; elsewhere that test is skipped with the reason, and fails under CI)
+browser:
+	@command -v chromium >/dev/null && command -v chromedriver >/dev/null || \
+	  { apt-get install -y -q chromium chromium-driver >/dev/null 2>&1 || \
+	    { apt-get update -q >/dev/null 2>&1 && \
+	      apt-get install -y -q chromium chromium-driver >/dev/null 2>&1; }; } || \
+	  echo "note: could not install chromium and chromium-driver with apt-get"
+
+test: $(STAMP) browser
 	$(BIN)/python -m pytest
+
+# the README's pictures (docs/images), from a fresh run of the Prusa sample
+screenshots: $(STAMP) browser
+	$(BIN)/python docs/screenshots.py
+
+# what exporting costs at 10^4 to 10^6 elements (docs/viewing.md), about 10 minutes
+bench-export: $(STAMP)
+	$(BIN)/python bench/export_cost.py
 
 check: $(STAMP)
 	$(BIN)/ruff check gcode_dem tests bench fuzz

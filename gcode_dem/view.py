@@ -64,10 +64,12 @@ def pick_frames(result: Result, budget: Budget, points: int) -> np.ndarray:
     limit = max(2, min(budget.max_frames, budget.max_values // max(points, 1)))
     if len(t) <= limit:
         return np.arange(len(t))
-    keep = set(np.linspace(0, len(t) - 1, limit).round().astype(int).tolist())
-    for instant in np.atleast_1d(result.ds.attrs.get("instant_times", [])):
-        keep.add(int(np.argmin(np.abs(t - float(instant)))))
-    return np.array(sorted(keep))
+    instants = {
+        int(np.argmin(np.abs(t - float(i))))
+        for i in np.atleast_1d(result.ds.attrs.get("instant_times", []))
+    }
+    even = np.linspace(0, len(t) - 1, max(2, limit - len(instants))).round().astype(int)
+    return np.array(sorted(instants | set(even.tolist())))[:limit]
 
 
 def _picked(result: Result) -> dict[str, int]:
@@ -305,7 +307,8 @@ def _layout(
     fig.update_layout(
         title={
             "text": f"gcode-dem: {Path(str(result.ds.attrs.get('source', result.path))).name}"
-            f"<br><sub>{shown}{partial}</sub>"
+            f" <span style='font-size:13px'>({shown}){partial}</span>",
+            "y": 0.985,
         },
         height=760,
         margin={"l": 10, "r": 10, "t": 90, "b": 100},
@@ -372,7 +375,7 @@ def _layout(
                 "x": 0.1,
                 "len": 0.45,
                 "y": -0.02,
-                "currentvalue": {"prefix": "t = ", "suffix": " s"},
+                "currentvalue": {"prefix": "t = ", "suffix": " s", "font": {"color": "#444"}},
                 "font": {"color": "rgba(0,0,0,0)"},  # (a label per frame is too many)
                 "ticklen": 3,
             }

@@ -71,3 +71,15 @@ def frame_at(ds, t):
 def instant(ds, name):
     names = ds.attrs["instant_names"].split("; ")
     return float(np.atleast_1d(ds.attrs["instant_times"])[names.index(name)])
+
+
+@pytest.fixture(scope="session")
+def sliced_result(tmp_path_factory) -> Path:
+    """A sliced part saved with features, bonds and every result field (1,656 elements,
+    60 s of cooling)."""
+    import dataclasses
+
+    path = tmp_path_factory.mktemp("sliced") / "box.nc"
+    params = dataclasses.replace(gd.Parameters(), cooldown=60.0)
+    gd.simulate(PRUSA_BOX, params, output=path).close()
+    return path
