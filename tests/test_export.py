@@ -289,3 +289,37 @@ def test_bad_input_one_line_nothing_left(sliced, tmp_path, words, message):
     assert len(lines) == 1 and lines[0].startswith("gcode-dem: error:") and message in lines[0]
     assert "Traceback" not in r.stderr
     assert list(out.iterdir()) == []  # nothing left behind, not even a temporary file
+
+
+def test_ply_at_another_frame(sliced, nc, tmp_path):
+    t = float(nc.time.values[len(nc.time) // 4])
+    out = tmp_path / "early.ply"
+    assert run_cli("export", str(sliced), "-o", str(out), "--time", str(t)).returncode == 0
+    values = trimesh.load(out, process=False).metadata["_ply_raw"]["vertex"]["data"]
+    frame = nc.temperature.values[len(nc.time) // 4]
+    np.testing.assert_allclose(values["temperature"][::8], frame, rtol=1e-6)  # NaN: not laid
+    assert float(_ply_comments(out)["time_s"]) == pytest.approx(t)
+
+
+def test_partial_result_exported(tmp_path, monkeypatch):
+    """A run that died after a checkpoint: its frames so far are exported (copied, as
+    they are a raw file), and the CLI and the page say the result is partial."""
+    from test_checkpoint import Crash, crash_after_checkpoint
+
+    out = tmp_path / "r.nc"
+    params = gd.Parameters(checkpoint_interval=1e6)
+    with monkeypatch.context() as m:
+        crash_after_checkpoint(m, 20.0, 25.0)
+        with pytest.raises(Crash):
+            gd.simulate(gd.rectangle(3, 10, 10), params, output=out)
+    with gd.open_result(out) as part:
+        part = part.load()
+    r = run_cli("export", str(out), "-o", str(tmp_path / "p.xdmf"))
+    assert r.returncode == 0 and "partial result" in r.stderr
+    reader, times = _xdmf_reader(tmp_path / "p.xdmf")
+    np.testing.assert_allclose(times, part.time.values, rtol=1e-8)
+    beads = _blocks(reader, times[-1])["beads"]
+    got = _array(beads.GetCellData(), "temperature")
+    np.testing.assert_allclose(got, part.temperature.values[-1], rtol=1e-6)
+    r = run_cli("view", str(out), "-o", str(tmp_path / "p.html"))
+    assert r.returncode == 0 and "partial result" in (tmp_path / "p.html").read_text()

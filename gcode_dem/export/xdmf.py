@@ -78,6 +78,8 @@ class _Heavy:
 def write_xdmf(result: Result, output: Path, *, copy: bool = False, every: int = 1) -> list[Path]:
     """Write ``output`` (.xdmf) and its data file (same name, .h5); see the module doc."""
     data_path = output.with_suffix(".h5")
+    if data_path.resolve() == result.path.resolve():
+        raise OutputError(f"{output}: its data file {data_path} would replace the result")
     frames = np.arange(0, len(result.times), every)
     reference = result.frames_referencable() and not copy
     with atomic_paths([output, data_path]) as (tmp_xml, tmp_h5):
