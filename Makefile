@@ -52,6 +52,7 @@ check: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python bench/bench.py
+	$(BIN)/python bench/sweep_bench.py
 
 bench-large: $(STAMP)
 	$(BIN)/python bench/large.py

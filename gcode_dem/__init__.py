@@ -14,6 +14,7 @@ from .export import export  # noqa: E402
 from .gcode import GcodeError, read_gcode  # noqa: E402
 from .parameters import Parameters  # noqa: E402
 from .simulation import build_model, run_model, simulate  # noqa: E402
+from .sweep import sweep  # noqa: E402
 from .toolpath import PAPER_DATASETS, Toolpath, paper_dataset, rectangle, write_gcode  # noqa: E402
 from .view import view  # noqa: E402
 
@@ -37,6 +38,7 @@ __all__ = [
     "run_model",
     "save",
     "simulate",
+    "sweep",
     "view",
     "write_gcode",
 ]

@@ -1,4 +1,5 @@
-"""Command line: ``gcode-dem rectangle | simulate | inspect | bonds | plot | export | view``.
+"""Command line: ``gcode-dem rectangle | simulate | inspect | bonds | plot | export | view |
+sweep``.
 
 Every user error ends with one line ``gcode-dem: error: ...`` on stderr and exit
 status 2; no traceback.
@@ -130,8 +131,69 @@ def build_parser() -> argparse.ArgumentParser:
     )
     plot.add_argument("result", metavar="OUT.nc")
     plot.add_argument("-o", "--output", required=True, metavar="DIR", help="directory for PNGs")
+    plot.add_argument(
+        "--summary",
+        metavar="NAME",
+        help="a sweep's summary to map (default: healing_p5 and healed_fraction)",
+    )
+    plot.add_argument(
+        "--kind", default="interlayer", help="a sweep's contact kind for per-kind summaries"
+    )
     _export_parsers(sub)
+    _sweep_parser(sub)
     return parser
+
+
+def _sweep_parser(sub) -> None:  # noqa: ANN001 - argparse's subparsers action
+    sweep = sub.add_parser(
+        "sweep",
+        help="simulate a part over a grid of parameter values (process window), on Dask",
+        description="Run the same toolpath for every combination of the varied parameters "
+        "(any parameter, and speed_factor, which scales the feed rates) on a dask.distributed "
+        "cluster: a local one with a worker process per core, or any cluster (--scheduler). "
+        "Writes one NetCDF file: a dimension per varied parameter and per run the healing and "
+        "bond-time statistics per contact kind, the healed fraction, reheat peak, print "
+        "time, wall time, energy balance and the run's error if it failed.",
+    )
+    sweep.add_argument("gcode", nargs="?", metavar="PART.gcode", help="a sliced G-code file")
+    which = sweep.add_mutually_exclusive_group()
+    which.add_argument("--dataset", type=int, choices=(1, 2, 3), help="a Table 2 dataset instead")
+    which.add_argument("--layers", type=int, help="a rectangle instead (with --rows, --columns)")
+    sweep.add_argument("--rows", type=int, help="rows of the rectangle")
+    sweep.add_argument("--columns", type=int, help="columns of the rectangle")
+    sweep.add_argument(
+        "--vary",
+        action="append",
+        default=[],
+        metavar="NAME=A:B:STEP|V1,V2",
+        help="a varied parameter: a range A to B inclusive, or a list (repeatable: a grid)",
+    )
+    sweep.add_argument(
+        "--table",
+        metavar="RUNS.csv",
+        help="combinations instead: a CSV file with a header of parameter names and a row per run",
+    )
+    sweep.add_argument("-o", "--output", required=True, metavar="WINDOW.nc", help="the summary")
+    sweep.add_argument(
+        "--healed",
+        type=float,
+        default=0.9,
+        metavar="H",
+        help="healing threshold of healed_fraction (0.9)",
+    )
+    sweep.add_argument(
+        "--keep-runs",
+        metavar="DIR",
+        help="keep every run's NetCDF here; runs whose results are there are not repeated",
+    )
+    sweep.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="an existing Dask scheduler (tcp://host:8786) instead of a local cluster",
+    )
+    sweep.add_argument("--workers", type=int, metavar="N", help="local workers (one per core)")
+    sweep.add_argument("--quiet", action="store_true", help="no progress bar")
+    _shared_options(sweep)
 
 
 def _export_parsers(sub) -> None:  # noqa: ANN001 - argparse's subparsers action
@@ -477,8 +539,15 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     from .plotting import plot_result
 
     with open_result(args.result) as ds:
-        _say_if_partial(args.result, ds)
-        paths = plot_result(ds, Path(args.output))
+        if ds.attrs.get("gcode_dem_result") == "sweep":
+            from .plotting import plot_sweep
+
+            paths = plot_sweep(ds, Path(args.output), args.summary, args.kind)
+        elif args.summary:
+            raise GcodeDemError(f"{args.result}: --summary is for a sweep's result")
+        else:
+            _say_if_partial(args.result, ds)
+            paths = plot_result(ds, Path(args.output))
     print(f"wrote {len(paths)} figures to {args.output}: " + ", ".join(p.name for p in paths))
     return 0
 
@@ -511,6 +580,89 @@ def _cmd_view(args: argparse.Namespace) -> int:
     return 0
 
 
+def _sweep_source(args: argparse.Namespace, params: Parameters):  # noqa: ANN202 - a Toolpath
+    from .toolpath import paper_dataset, rectangle
+
+    given = [args.gcode is not None, args.dataset is not None, args.layers is not None]
+    if sum(given) != 1:
+        raise GcodeDemError("sweep needs one part: PART.gcode, --dataset N or --layers L")
+    if args.dataset is not None:
+        return paper_dataset(args.dataset, params)
+    if args.layers is not None:
+        if args.rows is None or args.columns is None:
+            raise GcodeDemError("--layers needs --rows and --columns")
+        return rectangle(args.layers, args.rows, args.columns, params)
+    from .gcode import read_gcode
+
+    return read_gcode(args.gcode, params)
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from .sweep import Plan, iter_failed, parse_vary, read_table, save_sweep, sweep
+
+    if bool(args.vary) == bool(args.table):
+        raise GcodeDemError("sweep needs --vary NAME=VALUES (repeatable) or --table RUNS.csv")
+    plan = read_table(args.table) if args.table else Plan(axes=tuple(map(parse_vary, args.vary)))
+    if args.workers is not None and args.workers < 1:
+        raise GcodeDemError("--workers must be at least 1")
+    if args.scheduler and args.workers:
+        raise GcodeDemError("--workers is for the local cluster, not with --scheduler")
+    params = _parameters(args)
+    toolpath = _sweep_source(args, params)
+    _check_writable(Path(args.output))  # (before the runs, not after them)
+    client = _connect(args.scheduler) if args.scheduler else None
+    start = time.perf_counter()
+    try:
+        window = sweep(
+            toolpath,
+            plan,
+            params,
+            client=client,
+            healed=args.healed,
+            keep_runs=args.keep_runs,
+            workers=args.workers,
+            progress=not args.quiet,
+        )
+    finally:
+        if client is not None:
+            client.close()
+    save_sweep(window, args.output)
+    wall = time.perf_counter() - start
+    a = window.attrs
+    print(
+        f"sweep of {toolpath.source}: {a['runs']} runs over {', '.join(plan.names)}, "
+        f"{a['failed_runs']} failed, wall {wall:.1f} s -> {args.output}"
+    )
+    for combo, error in iter_failed(window):
+        print(f"failed: {combo}: {error}")
+    return 0
+
+
+def _check_writable(path: Path) -> None:
+    import os
+
+    directory = path.parent if str(path.parent) else Path(".")
+    if not directory.is_dir():
+        raise GcodeDemError(f"{path}: directory {directory} does not exist")
+    if path.is_dir():
+        raise GcodeDemError(f"{path}: is a directory")
+    if not os.access(directory, os.W_OK):
+        raise GcodeDemError(f"{path}: cannot write in {directory}")
+
+
+def _connect(address: str):  # noqa: ANN202 - a dask.distributed Client
+    try:
+        from dask.distributed import Client
+    except ImportError:
+        raise GcodeDemError(
+            "sweeps need dask.distributed: pip install 'gcode-dem[sweep]'"
+        ) from None
+    try:
+        return Client(address, timeout="10s")
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise GcodeDemError(f"--scheduler {address}: cannot connect ({exc})") from None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -522,6 +674,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "plot": _cmd_plot,
         "export": _cmd_export,
         "view": _cmd_view,
+        "sweep": _cmd_sweep,
     }
     from .checkpoint import Interrupted
 

@@ -159,6 +159,10 @@ class Parameters:
     fan_convection_coefficient: float = param(50.0, "W m-2 K-1", up_to(TRANSFER, low_open=False))
     """Added to ``convection_coefficient`` with the part fan at full speed (M106 S255),
     proportionally below, W/(m^2 K)."""
+    speed_factor: float = param(1.0, "1", up_to(100.0))
+    """Scales every feed rate of the toolpath (a G-code file's or a generated part's) and
+    so every motion's duration and deposition time, as a printer's speed override does;
+    dwells (G4) keep their length. 1 = as sliced."""
     deposition_temperature_from_file: bool = param(True, "1", FLAG)
     """Use M104/M109 nozzle temperatures from the file; false: ``deposition_temperature``."""
     plate_temperature_from_file: bool = param(True, "1", FLAG)

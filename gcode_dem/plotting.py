@@ -225,3 +225,117 @@ def _weakest_map(plt, ds: xr.Dataset, fraction: float = 0.05):
     ax.set_box_aspect((np.ptp(x) or 1, np.ptp(y) or 1, np.ptp(z) or 1))
     ax.set_title(f"The {len(weak)} least healed contacts ({fraction:.0%}); grey: all contacts")
     return fig
+
+
+# --------------------------------------------------------------------------- sweeps
+SWEEP_SUMMARIES = ("healing_p5", "healed_fraction")
+
+
+def plot_sweep(
+    ds: xr.Dataset, directory: Path, summary: str | None = None, kind: str = "interlayer"
+) -> list[Path]:
+    """The process window of a sweep: ``window_<summary>.png`` for ``summary`` (by
+    default the interlayer healing's 5th percentile and the healed fraction), a heat map
+    over the first two varied parameters, small multiples over a third (and fourth), the
+    healing threshold's contour, failed runs crossed out."""
+    plt = _pyplot()
+    names = [summary] if summary else list(SWEEP_SUMMARIES)
+    for name in names:
+        if name not in ds.data_vars or name == "error":
+            known = ", ".join(v for v in ds.data_vars if v != "error")
+            raise GcodeDemError(f"unknown summary {name!r}; choose one of {known}")
+    if kind not in ds["kind"].values:
+        raise GcodeDemError(
+            f"unknown contact kind {kind!r}; choose one of {list(ds['kind'].values)}"
+        )
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"{directory}: cannot create directory ({exc.strerror})") from None
+    paths = []
+    for name in names:
+        var = ds[name].sel(kind=kind) if "kind" in ds[name].dims else ds[name]
+        fig = _window(plt, ds, var, name, kind)
+        path = directory / f"window_{name}.png"
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=110, format="png")
+        plt.close(fig)
+        paths.append(path)
+    return paths
+
+
+def _window(plt, ds: xr.Dataset, var, name: str, kind: str):
+    failed = ds["error"].astype(str) != ""
+    dims = list(var.dims)
+    label = f"{name} ({kind})" if "kind" in ds[name].dims else name
+    units = var.attrs.get("units", "")
+    if dims == ["run"] or len(dims) == 1:
+        fig, ax = plt.subplots(figsize=(7, 4.5), constrained_layout=True)
+        x = ds[dims[0]].values if dims != ["run"] else np.arange(var.sizes["run"])
+        ax.plot(x, var.values, "o-")
+        ax.plot(x[failed.values], np.zeros(int(failed.sum())), "rx", label="failed")
+        _threshold_line(ax, ds, name)
+        ax.set_xlabel(dims[0])
+        ax.set_ylabel(f"{label} ({units})")
+        ax.set_title(f"process window: {label}")
+        return fig
+    x_dim, y_dim, *rest = dims
+    panels = [{}]
+    for d in rest[:2]:  # small multiples over a third and a fourth parameter
+        panels = [{**p, d: v} for p in panels for v in ds[d].values]
+    fixed = {d: ds[d].values[0] for d in rest[2:]}
+    cols = min(len(panels), 4)
+    rows = -(-len(panels) // cols)
+    fig, axes = plt.subplots(
+        rows,
+        cols,
+        figsize=(4.6 * cols + 1, 3.8 * rows + 0.6),
+        squeeze=False,
+        constrained_layout=True,
+    )
+    finite = var.values[np.isfinite(var.values)]
+    lo, hi = (finite.min(), finite.max()) if len(finite) else (0.0, 1.0)
+    for ax, panel in zip(axes.flat, panels, strict=False):
+        sel = {**panel, **fixed}
+        z = var.sel(sel).transpose(y_dim, x_dim)
+        bad = failed.sel(sel).transpose(y_dim, x_dim).values
+        xs, ys = ds[x_dim].values, ds[y_dim].values
+        mesh = ax.pcolormesh(_edges(xs), _edges(ys), z.values, cmap="viridis", vmin=lo, vmax=hi)
+        for (j, i), value in np.ndenumerate(z.values):
+            text = "failed" if bad[j, i] else f"{value:.3g}"
+            bright = np.isfinite(value) and (value - lo) > 0.6 * (hi - lo)  # (viridis's yellow)
+            colour = "red" if bad[j, i] else ("black" if bright else "white")
+            ax.text(xs[i], ys[j], text, ha="center", va="center", fontsize=8, color=colour)
+        threshold = _threshold(ds, name)
+        if threshold is not None and len(xs) > 1 and len(ys) > 1 and np.isfinite(z.values).any():
+            ax.contour(xs, ys, z.values, levels=[threshold], colors="red", linewidths=1.5)
+        ax.set_xlabel(f"{x_dim} ({ds[x_dim].attrs.get('units', '')})")
+        ax.set_ylabel(f"{y_dim} ({ds[y_dim].attrs.get('units', '')})")
+        ax.set_title(", ".join(f"{k} = {v:g}" for k, v in sel.items()) or label, fontsize=9)
+    for ax in list(axes.flat)[len(panels) :]:
+        ax.set_visible(False)
+    fig.colorbar(mesh, ax=axes, label=f"{label} ({units})", shrink=0.8)
+    note = f"; red line: {_threshold(ds, name):g}" if _threshold(ds, name) is not None else ""
+    fig.suptitle(f"process window: {label}{note}\n{ds.attrs.get('source', '')}", fontsize=10)
+    return fig
+
+
+def _threshold(ds: xr.Dataset, name: str) -> float | None:
+    """The healing threshold where the summary is a healing: its contour."""
+    return float(ds.attrs.get("healed", 0.9)) if name.startswith("healing_") else None
+
+
+def _threshold_line(ax, ds: xr.Dataset, name: str) -> None:
+    threshold = _threshold(ds, name)
+    if threshold is not None:
+        ax.axhline(threshold, color="red", lw=1, ls="--", label=f"healed = {threshold:g}")
+        ax.legend()
+
+
+def _edges(values: np.ndarray) -> np.ndarray:
+    """Cell edges around the values (for a heat map over uneven parameter values)."""
+    values = np.asarray(values, dtype=float)
+    if len(values) == 1:
+        return np.array([values[0] - 0.5, values[0] + 0.5])
+    mid = (values[1:] + values[:-1]) / 2
+    return np.concatenate([[2 * values[0] - mid[0]], mid, [2 * values[-1] - mid[-1]]])

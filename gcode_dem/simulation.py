@@ -75,6 +75,7 @@ def build_model(toolpath: Toolpath, params: Parameters | None = None) -> Model:
     """
     params = params or Parameters()
     check_toolpath(toolpath)
+    toolpath = toolpath.at_speed(params.speed_factor)
     plate_file = float(toolpath.metadata.get("plate_temperature_K", -1.0))
     if params.plate_temperature_from_file and plate_file > 0:
         params = dataclasses.replace(params, plate_temperature=plate_file)
@@ -210,6 +211,20 @@ def run_model(
     attrs, element_vars, contact_vars = _step(model, sink, progress)
     coords = schema.element_coords(model)
     return schema.build_dataset(sink, coords, attrs, element_vars, contact_vars)
+
+
+class _Discard:
+    """A frame sink that keeps nothing."""
+
+    def write(self, time: float, temperature: np.ndarray, plate_temperature: float) -> None:
+        pass
+
+
+def run_without_frames(model: Model) -> tuple[dict, dict, dict]:
+    """Step a built model keeping only what its records follow (for summaries such as a
+    sweep's): the result's attributes, per-element and per-contact variables as
+    ``name -> (values, units, long_name)``; no frame is kept."""
+    return _step(model, _Discard(), None)
 
 
 @dataclass(frozen=True)

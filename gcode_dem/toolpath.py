@@ -69,6 +69,9 @@ class Toolpath:
     metadata: dict = field(default_factory=dict)
     fan: np.ndarray | None = None
     """Part-cooling fan in force during each move, 0..1 (M106/M107)."""
+    dwell: np.ndarray | None = None
+    """Pause (G4) included in each move's duration, s; not a motion, so a speed factor
+    leaves it alone."""
 
     def __post_init__(self) -> None:
         n = len(self.vertices) - 1
@@ -85,6 +88,22 @@ class Toolpath:
             object.__setattr__(self, "feature", np.full(n, -1, dtype=np.int16))
         if self.fan is None:
             object.__setattr__(self, "fan", np.zeros(n))
+        if self.dwell is None:
+            object.__setattr__(self, "dwell", np.zeros(n))
+
+    def at_speed(self, factor: float) -> Toolpath:
+        """The same toolpath run ``factor`` times as fast: every feed rate scaled, every
+        motion's duration divided by ``factor`` (dwells kept), as if the printer's speed
+        override were set to ``factor`` x 100 %."""
+        if not (factor > 0 and np.isfinite(factor)):
+            raise ParameterError("speed_factor", f"must be a positive number, got {factor!r}")
+        if factor == 1.0:
+            return self
+        duration = np.diff(self.time)
+        motion = np.maximum(duration - self.dwell, 0.0)
+        step = motion / factor + self.dwell
+        time = np.concatenate([[self.time[0]], self.time[0] + np.cumsum(step)])
+        return dataclasses.replace(self, time=time, feed_rate=self.feed_rate * factor)
 
     @property
     def n_moves(self) -> int:

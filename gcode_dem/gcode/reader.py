@@ -183,7 +183,7 @@ def read_gcode_report(
         raise GcodeError(f.name, "no extrusion: no move adds material (net positive E with motion)")
     mv["extruding"] = extruding
     mv["volume_mm3"] = _volume(f, mv["de"], extruding, report, params)
-    mv["feed"], mv["duration"] = _timing(f, mv, w, report, params, acceleration_time)
+    mv["feed"], mv["duration"], mv["dwell"] = _timing(f, mv, w, report, params, acceleration_time)
     return _toolpath(f, mv, w, report), report
 
 
@@ -348,7 +348,7 @@ def _timing(
     params: Parameters,
     acceleration_time: bool,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Feed rate (mm/s) and duration (s, dwells included) of each move."""
+    """Feed rate (mm/s), duration (s, dwells included) and dwell (s) of each move."""
     feed, length, extruding = mv["feed"], mv["length"], mv["extruding"]
     if np.isnan(feed).any():
         n_missing = int(np.isnan(feed).sum())
@@ -374,7 +374,8 @@ def _timing(
     report.time_feedrate = float(t_feed.sum() + dwell_time.sum())
     report.time_acceleration = float(t_acc.sum() + dwell_time.sum())
     report.header_time = header_time(f.settings)
-    return feed, (t_acc if params.timing == "acceleration" else t_feed) + dwell_time
+    motion = t_acc if params.timing == "acceleration" else t_feed
+    return feed, motion + dwell_time, dwell_time
 
 
 def _toolpath(f: _File, mv: dict[str, np.ndarray], w: Walk, report: ReadReport) -> Toolpath:
@@ -382,7 +383,7 @@ def _toolpath(f: _File, mv: dict[str, np.ndarray], w: Walk, report: ReadReport) 
     for done in ("seg", "de", "arc", "cw", "scale"):  # (let go: 43 bytes a move)
         mv.pop(done, None)
     start, end, extruding = mv["start"], mv["end"], mv["extruding"]
-    volume_mm3, feed, duration = mv["volume_mm3"], mv["feed"], mv["duration"]
+    volume_mm3, feed, duration, dwell = mv["volume_mm3"], mv["feed"], mv["duration"], mv["dwell"]
     layer, layer_height, spiral, sequential = layers_of(
         end[:, 2], start[:, 2], extruding, mv["length"], f.settings
     )
@@ -410,6 +411,7 @@ def _toolpath(f: _File, mv: dict[str, np.ndarray], w: Walk, report: ReadReport) 
 
         end = join(end, start[jump])
         duration = join(duration, 0.0)
+        dwell = join(dwell, 0.0)
         feed = join(feed, feed[jump])
         volume_mm3 = join(volume_mm3, 0.0)
         layer = join(layer, 0)
@@ -439,6 +441,7 @@ def _toolpath(f: _File, mv: dict[str, np.ndarray], w: Walk, report: ReadReport) 
         warnings=tuple(report.warnings),
         metadata=metadata,
         fan=fan,
+        dwell=dwell,
     )
 
 
