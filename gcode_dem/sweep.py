@@ -361,6 +361,7 @@ class _client:
         # start a sweep here); spawned where fork is not the platform's way
         method = "fork" if sys.platform.startswith("linux") else "spawn"
         from . import simulation  # noqa: F401 - (imported before the fork)
+
         with dask.config.set({"distributed.worker.multiprocessing-method": method}):
             self.cluster = LocalCluster(
                 n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0"
