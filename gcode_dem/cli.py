@@ -658,7 +658,7 @@ def _connect(address: str):  # noqa: ANN202 - a dask.distributed Client
             "sweeps need dask.distributed: pip install 'gcode-dem[sweep]'"
         ) from None
     try:
-        return Client(address, timeout="10s")
+        return Client(address, timeout="5s")
     except (OSError, TimeoutError, ValueError) as exc:
         raise GcodeDemError(f"--scheduler {address}: cannot connect ({exc})") from None
 

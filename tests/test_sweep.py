@@ -245,3 +245,47 @@ def test_cli_sweep_and_its_plot(tmp_path):
     assert names == ["window_healed_fraction.png", "window_healing_p5.png"]
     r = run_cli("plot", str(out), "-o", str(tmp_path / "figs"), "--summary", "nonsense")
     assert r.returncode == 2 and "unknown summary" in r.stderr
+
+
+def test_cli_on_an_existing_scheduler(client, tmp_path):
+    """--scheduler sends the sweep to a cluster that is already running (here the test's
+    LocalCluster; a SLURM/PBS cluster from dask-jobqueue is reached the same way)."""
+    out = tmp_path / "w.nc"
+    address = client.scheduler.address
+    r = run_cli(
+        "sweep",
+        "--dataset",
+        "1",
+        "--vary",
+        "speed_factor=1,2",
+        "--cooldown",
+        "30",
+        "--scheduler",
+        address,
+        "--quiet",
+        "-o",
+        str(out),
+    )
+    assert r.returncode == 0, r.stderr
+    with gd.open_result(out) as ds:
+        assert (ds.error.values == "").all()
+        assert float(ds.print_time.sel(speed_factor=1.0)) == pytest.approx(
+            2 * float(ds.print_time.sel(speed_factor=2.0))
+        )
+    assert len(client.scheduler_info()["workers"]) == 2  # (the cluster is still there)
+
+
+def test_cli_unreachable_scheduler(tmp_path):
+    r = run_cli(
+        "sweep",
+        "--dataset",
+        "1",
+        "--vary",
+        "speed_factor=1,2",
+        "--scheduler",
+        "tcp://127.0.0.1:9",
+        "-o",
+        str(tmp_path / "w.nc"),
+    )
+    assert r.returncode == 2 and "cannot connect" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
