@@ -33,6 +33,12 @@ def _shared_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("model and run options")
     g.add_argument("--config", metavar="PARAMS.toml", help="read parameters from a TOML file")
     g.add_argument(
+        "--material",
+        metavar="NAME|FILE.toml",
+        help="pla (default), petg, abs, asa, pc, pa12, or a TOML file of your material; "
+        "values from --config and --set override its own",
+    )
+    g.add_argument(
         "--set",
         metavar="NAME=VALUE",
         action="append",
@@ -246,9 +252,16 @@ def _export_parsers(sub) -> None:  # noqa: ANN001 - argparse's subparsers action
 
 
 def _parameters(args: argparse.Namespace) -> Parameters:
+    from .config import read_toml
+
     params = Parameters()
-    if args.config:
-        params = Parameters.from_toml(args.config, params)
+    table = dict(read_toml(args.config)) if args.config else {}
+    if args.material:
+        if "material" in table:
+            raise GcodeDemError(f"--material and {args.config}'s material: give the material once")
+        table = {"material": args.material, **table}
+    if table:
+        params = params.with_overrides(table)  # (a material first, then the values with it)
     if args.set:
         sets = dict(parse_assignment(s) for s in args.set)
         # a temperature given on the command line overrides the file's

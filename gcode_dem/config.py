@@ -10,7 +10,7 @@ from typing import Any
 from .errors import ParameterError
 
 #: The kinds of value a parameter can hold (its check says which).
-KINDS = ("number", "integer", "flag", "choice")
+KINDS = ("number", "integer", "flag", "choice", "name")
 _TRUE = ("true", "yes", "on", "1")
 _FALSE = ("false", "no", "off", "0")
 
@@ -48,6 +48,8 @@ def coerce(name: str, value: Any, kind: str) -> Any:
     the parameter's check's business); ``"none"``, ``"auto"`` and ``""`` are None."""
     if kind == "choice":
         return value if value is None else str(value).strip().lower()
+    if kind == "name":
+        return value if value is None else str(value).strip()
     if isinstance(value, str):
         text = value.strip().lower()
         if text in ("none", "auto", ""):

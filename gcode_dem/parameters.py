@@ -43,6 +43,10 @@ class Check:
                     name, f"must be one of {', '.join(self.choices)}, got {value!r}"
                 )
             return
+        if self.kind == "name":
+            if not isinstance(value, str) or not value.strip() or "\n" in value:
+                raise ParameterError(name, f"must be a name on one line, got {value!r}")
+            return
         if self.kind == "flag":
             if not isinstance(value, bool):
                 raise ParameterError(name, f"must be true or false, got {value!r}")
@@ -105,6 +109,11 @@ class Parameters:
     (Table 1 of "Discrete Element Modeling of Fused Deposition Modeling Process");
     the others are documented in ``docs/model.md``.
     """
+
+    material: str = param("pla", "1", Check("name"))
+    """The material whose properties are in force (:mod:`gcode_dem.materials`): set with
+    ``for_material``, ``material = "petg"`` in TOML or ``--material``; recorded in results.
+    Setting it applies the material's values; values given after it override them."""
 
     # --- Table 1 ---
     extruder_speed: float = param(0.05, "m s-1", up_to(10.0))
@@ -331,11 +340,28 @@ class Parameters:
         """A copy with ``overrides`` applied; values may be strings (``--set name=value``)."""
         known = {f.name: f for f in fields(self)}
         changes: dict[str, Any] = {}
+        if "material" in overrides:  # first: the values given with it override its own
+            overrides = dict(overrides)
+            base = self.with_material(overrides.pop("material"))
+            return base.with_overrides(overrides) if overrides else base
         for name, value in overrides.items():
             if name not in known:
                 raise ParameterError(name, f"unknown parameter (known: {', '.join(sorted(known))})")
             changes[name] = coerce(name, value, known[name].metadata["check"].kind)
         return dataclasses.replace(self, **changes)
+
+    @classmethod
+    def for_material(cls, name: str) -> Parameters:
+        """Table 1 with the properties of material ``name`` (``"petg"``, ...; or a TOML
+        file of a material, see :mod:`gcode_dem.materials`)."""
+        return cls().with_material(name)
+
+    def with_material(self, name: str) -> Parameters:
+        """A copy with material ``name``'s properties (others unchanged)."""
+        from .materials import material_values
+
+        label, values = material_values(name)
+        return dataclasses.replace(self.with_overrides(values), material=label)
 
     @classmethod
     def from_toml(cls, path: str | Path, base: Parameters | None = None) -> Parameters:
