@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from ._version import __version__
 from .bonds import bond_summary, reptation_time  # noqa: E402
+from .calibration import calibrate  # noqa: E402
 from .dataset import open_result, save  # noqa: E402
 from .errors import GcodeDemError, OutputError, ParameterError  # noqa: E402
 from .export import export  # noqa: E402
@@ -29,6 +30,7 @@ __all__ = [
     "__version__",
     "bond_summary",
     "build_model",
+    "calibrate",
     "export",
     "open_result",
     "paper_dataset",

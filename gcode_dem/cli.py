@@ -1,5 +1,5 @@
 """Command line: ``gcode-dem rectangle | simulate | inspect | bonds | plot | export | view |
-sweep``.
+sweep | calibrate``.
 
 Every user error ends with one line ``gcode-dem: error: ...`` on stderr and exit
 status 2; no traceback.
@@ -147,7 +147,49 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _export_parsers(sub)
     _sweep_parser(sub)
+    _calibrate_parser(sub)
     return parser
+
+
+def _part_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("gcode", nargs="?", metavar="PART.gcode", help="a sliced G-code file")
+    which = p.add_mutually_exclusive_group()
+    which.add_argument("--dataset", type=int, choices=(1, 2, 3), help="a Table 2 dataset instead")
+    which.add_argument("--layers", type=int, help="a rectangle instead (with --rows, --columns)")
+    p.add_argument("--rows", type=int, help="rows of the rectangle")
+    p.add_argument("--columns", type=int, help="columns of the rectangle")
+
+
+def _calibrate_parser(sub) -> None:  # noqa: ANN001 - argparse's subparsers action
+    cal = sub.add_parser(
+        "calibrate",
+        help="fit parameters to measured temperature histories (thermocouples, IR lines)",
+        description="Fit the named parameters (scipy.optimize.least_squares, within bounds) "
+        "so that the model's temperatures at the probes match the measured ones; print the "
+        "fitted values with 95%% confidence intervals and the residual per probe, write a "
+        "parameters TOML for --config and a report for gcode-dem plot.",
+    )
+    _part_options(cal)
+    cal.add_argument(
+        "--measured",
+        required=True,
+        metavar="PROBES.csv",
+        help="columns time (s since the first deposition), x, y, z (mm), temperature (K)",
+    )
+    cal.add_argument("--fit", required=True, metavar="NAME,NAME", help="parameters to fit")
+    cal.add_argument(
+        "--bounds",
+        action="append",
+        default=[],
+        metavar="NAME=LOW:HIGH",
+        help="bounds of a fitted parameter (default: a tenth to ten times its start)",
+    )
+    cal.add_argument("-o", "--output", required=True, metavar="FIT.toml", help="fitted parameters")
+    cal.add_argument(
+        "--report", metavar="FIT.nc", help="measured and fitted histories (default: beside -o)"
+    )
+    cal.add_argument("--max-evaluations", type=int, default=200, metavar="N", help="(200)")
+    _shared_options(cal)
 
 
 def _sweep_parser(sub) -> None:  # noqa: ANN001 - argparse's subparsers action
@@ -161,12 +203,7 @@ def _sweep_parser(sub) -> None:  # noqa: ANN001 - argparse's subparsers action
         "bond-time statistics per contact kind, the healed fraction, reheat peak, print "
         "time, wall time, energy balance and the run's error if it failed.",
     )
-    sweep.add_argument("gcode", nargs="?", metavar="PART.gcode", help="a sliced G-code file")
-    which = sweep.add_mutually_exclusive_group()
-    which.add_argument("--dataset", type=int, choices=(1, 2, 3), help="a Table 2 dataset instead")
-    which.add_argument("--layers", type=int, help="a rectangle instead (with --rows, --columns)")
-    sweep.add_argument("--rows", type=int, help="rows of the rectangle")
-    sweep.add_argument("--columns", type=int, help="columns of the rectangle")
+    _part_options(sweep)
     sweep.add_argument(
         "--vary",
         action="append",
@@ -552,10 +589,15 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     from .plotting import plot_result
 
     with open_result(args.result) as ds:
-        if ds.attrs.get("gcode_dem_result") == "sweep":
+        kind = ds.attrs.get("gcode_dem_result")
+        if kind == "sweep":
             from .plotting import plot_sweep
 
             paths = plot_sweep(ds, Path(args.output), args.summary, args.kind)
+        elif kind == "calibration":
+            from .plotting import plot_calibration
+
+            paths = plot_calibration(ds, Path(args.output))
         elif args.summary:
             raise GcodeDemError(f"{args.result}: --summary is for a sweep's result")
         else:
@@ -593,12 +635,12 @@ def _cmd_view(args: argparse.Namespace) -> int:
     return 0
 
 
-def _sweep_source(args: argparse.Namespace, params: Parameters):  # noqa: ANN202 - a Toolpath
+def _part_source(args: argparse.Namespace, params: Parameters):  # noqa: ANN202 - a Toolpath
     from .toolpath import paper_dataset, rectangle
 
     given = [args.gcode is not None, args.dataset is not None, args.layers is not None]
     if sum(given) != 1:
-        raise GcodeDemError("sweep needs one part: PART.gcode, --dataset N or --layers L")
+        raise GcodeDemError(f"{args.command} needs one part: PART.gcode, --dataset N or --layers L")
     if args.dataset is not None:
         return paper_dataset(args.dataset, params)
     if args.layers is not None:
@@ -621,7 +663,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     if args.scheduler and args.workers:
         raise GcodeDemError("--workers is for the local cluster, not with --scheduler")
     params = _parameters(args)
-    toolpath = _sweep_source(args, params)
+    toolpath = _part_source(args, params)
     _check_writable(Path(args.output))  # (before the runs, not after them)
     client = _connect(args.scheduler) if args.scheduler else None
     start = time.perf_counter()
@@ -663,6 +705,60 @@ def _check_writable(path: Path) -> None:
         raise GcodeDemError(f"{path}: cannot write in {directory}")
 
 
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    from .calibration import calibrate, parse_bounds, read_measurements, rms
+
+    fit = [n.strip() for n in args.fit.split(",") if n.strip()]
+    bounds = parse_bounds(args.bounds)
+    if args.max_evaluations < 1:
+        raise GcodeDemError("--max-evaluations must be at least 1")
+    output = Path(args.output)
+    report = Path(args.report) if args.report else output.with_suffix(".nc")
+    for path in (output, report):
+        _check_writable(path)
+    params = _parameters(args)
+    probes = read_measurements(args.measured)
+    toolpath = _part_source(args, params)
+    counter = (
+        None
+        if not sys.stderr.isatty()
+        else (lambda n: print(f"\rsimulation {n}", end="", file=sys.stderr, flush=True))
+    )
+    result = calibrate(
+        toolpath,
+        probes,
+        fit,
+        params,
+        bounds=bounds,
+        max_evaluations=args.max_evaluations,
+        progress=counter,
+    )
+    if counter:
+        print(file=sys.stderr)
+    result.to_toml(output)
+    from .dataset import save
+
+    save(result.to_dataset(), report)
+    print(
+        f"calibration of {toolpath.source} to {args.measured}: {len(probes)} probes, "
+        f"{result.evaluations} simulations, wall {result.wall_time:.1f} s ({result.message})"
+    )
+    print(f"{'parameter':<32} {'start':>12} {'fitted':>12} {'95% interval':>27}")
+    for name, x0, x, (lo, hi) in zip(
+        result.names, result.initial, result.values, result.interval, strict=True
+    ):
+        print(f"{name:<32} {x0:>12.6g} {x:>12.6g}   [{lo:>11.6g}, {hi:>11.6g}]")
+    print(f"{'probe':<36} {'samples':>7} {'RMS before (K)':>15} {'after (K)':>10}")
+
+    for p, before, after in zip(probes, result.before, result.fitted, strict=True):
+        print(
+            f"{p.label:<36} {len(p.time):>7} {rms(before - p.temperature):>15.3f} "
+            f"{rms(after - p.temperature):>10.3f}"
+        )
+    print(f"-> {output} (use with --config), {report} (gcode-dem plot)")
+    return 0
+
+
 def _connect(address: str):  # noqa: ANN202 - a dask.distributed Client
     try:
         from dask.distributed import Client
@@ -688,6 +784,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "export": _cmd_export,
         "view": _cmd_view,
         "sweep": _cmd_sweep,
+        "calibrate": _cmd_calibrate,
     }
     from .checkpoint import Interrupted
 

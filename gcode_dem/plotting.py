@@ -339,3 +339,48 @@ def _edges(values: np.ndarray) -> np.ndarray:
         return np.array([values[0] - 0.5, values[0] + 0.5])
     mid = (values[1:] + values[:-1]) / 2
     return np.concatenate([[2 * values[0] - mid[0]], mid, [2 * values[-1] - mid[-1]]])
+
+
+# --------------------------------------------------------------------------- calibrations
+def plot_calibration(ds: xr.Dataset, directory: Path) -> list[Path]:
+    """``calibration.png``: per probe the measured temperatures against the model's with
+    the starting and the fitted parameters."""
+    plt = _pyplot()
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"{directory}: cannot create directory ({exc.strerror})") from None
+    n = ds.sizes["probe"]
+    cols = min(n, 3)
+    rows = -(-n // cols)
+    fig, axes = plt.subplots(
+        rows, cols, figsize=(5 * cols, 3.6 * rows), squeeze=False, constrained_layout=True
+    )
+    owner = ds["sample_probe"].values
+    for k, ax in enumerate(axes.flat):
+        if k >= n:
+            ax.set_visible(False)
+            continue
+        mine = owner == k
+        t = ds["time"].values[mine]
+        ax.plot(t, ds["measured"].values[mine], ".", ms=3, color="k", label="measured")
+        ax.plot(t, ds["initial"].values[mine], "--", color="tab:blue", label="start")
+        ax.plot(t, ds["fitted"].values[mine], "-", color="tab:red", label="fitted")
+        x, y, z = (float(ds[f"probe_{c}"].values[k]) for c in "xyz")
+        ax.set_title(
+            f"probe ({x:g}, {y:g}, {z:g}) mm: RMS {float(ds['residual_rms'].values[k]):.2f} K",
+            fontsize=9,
+        )
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel("temperature (K)")
+    axes.flat[0].legend(fontsize="small")
+    fitted = ", ".join(
+        f"{p} = {v:.4g}"
+        for p, v in zip(ds["parameter"].values, ds["fitted_value"].values, strict=True)
+    )
+    fig.suptitle(f"calibration: {fitted}", fontsize=10)
+    path = directory / "calibration.png"
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+    return [path]
