@@ -49,7 +49,9 @@ def coerce(name: str, value: Any, kind: str) -> Any:
     if kind == "choice":
         return value if value is None else str(value).strip().lower()
     if kind == "name":
-        return value if value is None else str(value).strip()
+        if value is None or str(value).strip().lower() in ("", "none"):
+            return None
+        return str(value).strip()
     if isinstance(value, str):
         text = value.strip().lower()
         if text in ("none", "auto", ""):

@@ -24,6 +24,7 @@ import scipy.sparse as sp
 
 from .contacts import N_FACES, Contacts
 from .elements import Elements
+from .enthalpy import Enthalpy, parse_table
 from .parameters import Parameters
 
 STEFAN_BOLTZMANN = 5.670374419e-8  # W m-2 K-4 (CODATA 2018, exact)
@@ -82,6 +83,8 @@ class Network:
     face_area: np.ndarray
     interface_weight: np.ndarray | None = None
     n_faces: int = N_FACES
+    enthalpy: Enthalpy | None = None  # a temperature-dependent specific heat
+    mass: np.ndarray | None = None  # kg per element (with ``enthalpy``)
 
     @property
     def n(self) -> int:
@@ -138,7 +141,10 @@ def build_network(
     volume = 4.0 / 3.0 * math.pi * radius**3  # eq. 2
     if capacity == "extruded":
         volume = elements.volume
-    capacity_jk = params.density * volume * params.specific_heat  # eq. 3
+    enthalpy = parse_table(params.specific_heat_table) if params.specific_heat_table else None
+    mass = params.density * volume
+    # (with a cp table, the capacity is the smallest: what bounds the stable step)
+    capacity_jk = mass * (enthalpy.minimum if enthalpy else params.specific_heat)  # eq. 3
     contact_area = params.contact_area_fraction * area  # eq. 4
     length = params.characteristic_length_ratio * radius  # eq. 7
     half_resistance = length / (params.conductivity * contact_area)  # eq. 6
@@ -160,4 +166,6 @@ def build_network(
         face_radiation=radiation,
         face_area=contact_area,
         interface_weight=half_resistance[j] / (half_resistance[i] + half_resistance[j]),
+        enthalpy=enthalpy,
+        mass=mass if enthalpy else None,
     )

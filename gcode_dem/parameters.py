@@ -125,6 +125,10 @@ class Parameters:
     ambient_temperature: float = param(298.0, "K", up_to(HOT))
     """Air temperature, K (Table 1)."""
     specific_heat: float = param(1800.0, "J kg-1 K-1", up_to(1e5))
+    specific_heat_table: str | None = param(None, "K:J kg-1 K-1", Check("name", optional=True))
+    """Specific heat against temperature, interpolated linearly, instead of the constant
+    ``specific_heat``: ``"300:1300, 333:1600, 400:1900"`` or a CSV file of two columns (K,
+    J/(kg K)); the balance then counts enthalpy. Stepped by explicit Euler throughout."""
     """Specific heat capacity of PLA, J/(kg K) (Table 1)."""
     density: float = param(1240.0, "kg m-3", up_to(1e5))
     """Density of PLA, kg/m^3 (Table 1)."""

@@ -53,6 +53,9 @@ class Method:
 #: the implicit cooldown (a fortieth: then within 0.25 K of a 0.5 ms run on the paper's
 #: parts). "heun+trbdf2": the same with Heun's second-order steps (a tenth). "multirate":
 #: Heun's steps for the newest elements, TR-BDF2 for the rest (docs/performance.md).
+#: With a temperature-dependent specific heat, the step is at most this fraction of the limit.
+ENTHALPY_STABILITY_FRACTION = 40.0
+
 METHODS: dict[str, Method] = {
     "euler": Method(Explicit(heun=False, implicit_cooldown=False), 5.0),
     "euler+trbdf2": Method(Explicit(heun=False, implicit_cooldown=True), 40.0),
@@ -74,7 +77,7 @@ def method_name(problem: Problem) -> str:
     ``with_radiation`` when the part radiates)."""
     name = resolve_method(problem.params, problem.n)
     fallback = METHODS[name].with_radiation
-    return fallback if fallback is not None and problem.radiation else name
+    return fallback if fallback is not None and problem.nonlinear else name
 
 
 def method_of(problem: Problem) -> Method:
@@ -152,4 +155,8 @@ def choose_time_step(
             )
         return float(params.time_step)
     fraction = METHODS[params.method].stability_fraction if params.method in METHODS else 40.0
+    if network.enthalpy is not None:
+        # stepped by Euler throughout (first order): a fortieth of the limit keeps it
+        # within 0.25 K of a fine run (1.07 K at a tenth; tests/test_enthalpy.py)
+        fraction = max(fraction, ENTHALPY_STABILITY_FRACTION)
     return float(min(nominal_interval, limit / fraction))

@@ -56,8 +56,9 @@ class _ExplicitRun:
     def __init__(self, method: Explicit, problem: Problem, observers: Observers, state: State):
         self.problem, self.observers, self.state = problem, observers, state
         self.use_radiation = problem.radiation
-        self.heun = method.heun and not self.use_radiation
-        self.implicit_cooldown = method.implicit_cooldown and not self.use_radiation
+        self.nonlinear = problem.nonlinear
+        self.heun = method.heun and not self.nonlinear
+        self.implicit_cooldown = method.implicit_cooldown and not self.nonlinear
         p, sched, eps = problem.params, problem.schedule, EVENT_RESOLUTION
         self.cooling_done = sched.print_end + p.plate_cooling_duration()
         gap = p.plate_temperature - p.ambient_temperature
@@ -115,7 +116,7 @@ class _ExplicitRun:
             dt = interval / m
             # only the deposited elements (a prefix) change; after the print all of them
             na = int(self.group[k + 1])
-            if cooling and not self.use_radiation and not self.heun:
+            if cooling and not self.nonlinear and not self.heun:
                 self._augmented(t_k, dt, m)
             else:
                 self._steps(t_k, dt, m, na, cooling)
@@ -134,7 +135,9 @@ class _ExplicitRun:
             else np.full(m + 1, p.plate_temperature)
         )  # at the start and end of every step
         c_air = st.air(na)
-        rad = problem.network.face_radiation[:na] * st.n_open[:na] if self.use_radiation else None
+        net = problem.network
+        rad = net.face_radiation[:na] * st.n_open[:na] if self.use_radiation else None
+        heat = None if net.enthalpy is None else (net.enthalpy, net.mass[:na])
         op = Operator(
             self.add_k,
             na,
@@ -145,6 +148,7 @@ class _ExplicitRun:
             c_air,
             t_amb,
             radiation=rad,
+            enthalpy=heat,
         )
         record = self.observers.record
         if self.heun:

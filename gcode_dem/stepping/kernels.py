@@ -54,6 +54,7 @@ class Operator:
     lin: np.ndarray | None = None
     quad: np.ndarray | None = None
     radiation: np.ndarray | None = None  # W/K^4 of the first n elements (Euler only)
+    enthalpy: tuple | None = None  # (Enthalpy, mass (n,) kg): cp(T), Euler only
 
 
 def heun_steps(
@@ -336,6 +337,7 @@ def euler_steps(
     """
     n, add_k, t_amb, air, gp, diag = op.n, op.add_k, op.t_amb, op.air, op.gp, op.diag
     fixed, radiation = op.fixed, op.radiation
+    heat, mass = op.enthalpy if op.enthalpy is not None else (None, None)
     dtw = dt * op.w[:n]
     Tv = T[:n]
     qv, tv = np.empty(n), np.empty(n)
@@ -356,6 +358,12 @@ def euler_steps(
             t4 = Tv**4
             lost += dt * float(radiation @ (t4 - t_amb**4))
             qv += radiation * (t_amb**4 - t4)
+        if heat is not None:  # the heat in moves the enthalpy; the temperature follows it
+            before = Tv.copy()
+            Tv[:] = heat.temperature(heat.enthalpy(Tv) + dt * qv / mass)
+            if record is not None:
+                record.step(t_ref + s * dt, dt, before, Tv, printing=printing)
+            continue
         qv *= dtw
         Tv += qv
         if record is not None:

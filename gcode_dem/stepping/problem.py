@@ -51,6 +51,11 @@ class Problem:
     def radiation(self) -> bool:
         return bool(np.any(self.network.face_radiation > 0))
 
+    @property
+    def nonlinear(self) -> bool:
+        """Radiation or a temperature-dependent specific heat: explicit Euler throughout."""
+        return self.radiation or self.network.enthalpy is not None
+
     def plate(self, t: float) -> float:
         """Plate temperature at ``t``, K."""
         return float(plate_temperature(t, self.schedule.print_end, self.params))

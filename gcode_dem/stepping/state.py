@@ -117,7 +117,7 @@ class State:
         self.T[new] = self.problem.deposition_temperature[new]
         self.w[new] = self.inv_c[new]
         t_amb = self.problem.params.ambient_temperature
-        self.deposited += float(self.network.capacity[new] @ (self.T[new] - t_amb))
+        self.deposited += self._heat(new, t_amb)
         self.na = b
         return self._deposition.deposit(a, b, self.gp, self.n_open, self.diag, self.hA)
 
@@ -145,5 +145,13 @@ class State:
     def energy(self) -> EnergyBalance:
         t_amb = self.problem.params.ambient_temperature
         na = self.na
-        stored = float(self.network.capacity[:na] @ (self.T[:na] - t_amb))
+        stored = self._heat(slice(0, na), t_amb)
         return EnergyBalance(self.deposited, stored, self.lost_air, self.from_plate)
+
+    def _heat(self, rows: slice, t_amb: float) -> float:
+        """Heat the elements ``rows`` hold above ambient, J (enthalpy with a cp table)."""
+        net = self.network
+        if net.enthalpy is None:
+            return float(net.capacity[rows] @ (self.T[rows] - t_amb))
+        h = net.enthalpy.enthalpy(self.T[rows]) - net.enthalpy.enthalpy(t_amb)
+        return float(net.mass[rows] @ h)

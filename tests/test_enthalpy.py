@@ -1,0 +1,160 @@
+"""Temperature-dependent specific heat: the enthalpy and its inverse, a single element
+against its closed-form cooling with a linear cp(T), two elements conserving enthalpy,
+constant tables reproducing constant cp, the step's accuracy, bad tables."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import run_cli
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.optimize import brentq
+from test_analytic import fitted_order, single_element_model, two_element_network
+
+import gcode_dem as gd
+from gcode_dem.dataset import MemorySink
+from gcode_dem.enthalpy import Enthalpy, parse_table
+from gcode_dem.network import Network
+from gcode_dem.stepping import Observers, Problem, Schedule, run
+
+LINEAR = "300:1200, 500:2400"  # cp = 6 T - 600 J/(kg K) over the whole cooling
+
+
+@st.composite
+def tables(draw):
+    n = draw(st.integers(2, 6))
+    temps = np.cumsum(draw(st.lists(st.floats(1.0, 200.0), min_size=n, max_size=n))) + 200.0
+    cps = draw(st.lists(st.floats(300.0, 5000.0), min_size=n, max_size=n))
+    return Enthalpy(temps, np.array(cps))
+
+
+@settings(max_examples=200, deadline=None)
+@given(tables(), st.floats(100.0, 1500.0))
+def test_enthalpy_inverts_and_differentiates_to_cp(table, T):
+    h = table.enthalpy(np.array([T]))
+    assert table.temperature(h)[0] == pytest.approx(T, rel=1e-12, abs=1e-9)
+    d = 1e-4
+    slope = (table.enthalpy(np.array([T + d])) - table.enthalpy(np.array([T - d])))[0] / (2 * d)
+    assert slope == pytest.approx(float(np.interp(T, table.T, table.cp)), rel=1e-4)
+
+
+def exact_linear_cp(model, t):
+    """T(t) of one element with cp = a + b T: m (a + b T) dT/dt = -G (T - T_inf), so
+    m [alpha ln(u / u0) + b (u - u0)] = -G t with u = T - T_inf, alpha = a + b T_inf."""
+    p, net = model.params, model.network
+    gp, ga = net.plate_conductance[0], 5 * net.face_convection[0]
+    g = gp + ga
+    t_inf = (gp * p.plate_temperature + ga * p.ambient_temperature) / g
+    b = 6.0
+    alpha = -600.0 + b * t_inf
+    m = net.mass[0]
+    u0 = p.deposition_temperature - t_inf
+
+    def solve(time):
+        f = lambda u: m * (alpha * np.log(u / u0) + b * (u - u0)) + g * time  # noqa: E731
+        return t_inf + brentq(f, 1e-12, u0)
+
+    return np.array([solve(x) for x in t])
+
+
+def test_single_element_with_linear_cp_follows_the_closed_form():
+    model = single_element_model(dt=1e-5, specific_heat_table=LINEAR)
+    ds = gd.run_model(model)
+    got, want = ds.temperature.values[:, 0], exact_linear_cp(model, ds.time.values)
+    assert np.max(np.abs(got - want)) < 0.01
+    assert ds.attrs["energy_balance_relative_error"] < 1e-9
+    # and it is not the constant-cp curve: cp matters
+    const = gd.run_model(single_element_model(dt=1e-5)).temperature.values[:, 0]
+    assert np.max(np.abs(const - want)) > 5.0
+
+
+def test_linear_cp_converges_at_first_order():
+    steps = [4e-3, 2e-3, 1e-3, 5e-4]
+    errors = []
+    for h in steps:
+        model = single_element_model(dt=h, cooldown=0.2, specific_heat_table=LINEAR)
+        ds = gd.run_model(model)
+        errors.append(
+            np.max(np.abs(ds.temperature.values[:, 0] - exact_linear_cp(model, ds.time.values)))
+        )
+        assert ds.attrs["energy_balance_relative_error"] < 1e-9
+    assert fitted_order(steps, errors) == pytest.approx(1.0, abs=0.1), errors
+
+
+def test_two_insulated_elements_conserve_enthalpy():
+    """They end at the temperature that holds their enthalpy, not at the mean."""
+    g, m = 1.6e-4, 4.2e-8
+    table = parse_table("300:1000, 500:3000")
+    base = two_element_network(g, m * table.minimum)
+    net = Network(**{**base.__dict__, "enthalpy": table, "mass": np.full(2, m)})
+    params = gd.Parameters(cooldown=6.0, plate_temperature=298.0, method="euler")
+    sched = Schedule(
+        print_end=0.0, end=6.0, output_times=np.linspace(0, 6, 61), instants=np.zeros(6)
+    )
+    sink = MemorySink()
+    t_dep = np.array([493.0, 393.0])
+    energy, _ = run(Problem(net, np.zeros(2), t_dep, sched, params, 1e-4), Observers(sink))
+    temps = np.array(sink.frames)
+    total = table.enthalpy(temps).sum(axis=1)
+    np.testing.assert_allclose(total, table.enthalpy(t_dep).sum(), rtol=1e-12)
+    t_final = table.temperature(np.array([table.enthalpy(t_dep).mean()]))[0]
+    assert temps[-1] == pytest.approx([t_final, t_final], abs=1e-6)
+    assert abs(t_final - 443.0) > 5.0  # cp grows with T: the hot one gives more
+    assert energy.relative_error < 1e-10
+
+
+def test_constant_table_reproduces_constant_cp():
+    tp = gd.rectangle(3, 8, 6)
+    p = dict(method="euler", cooldown=60.0, time_step=0.008)
+    ref = gd.simulate(tp, gd.Parameters(**p))
+    got = gd.simulate(tp, gd.Parameters(**p, specific_heat_table="250:1800, 600:1800"))
+    assert np.nanmax(np.abs(got.temperature.values - ref.temperature.values)) < 1e-9
+    np.testing.assert_allclose(got.contact_healing.values, ref.contact_healing.values, atol=1e-12)
+
+
+def test_default_step_with_a_table_stays_within_half_a_kelvin(tmp_path):
+    """With a table every method steps explicit Euler at its step: within 0.5 K of Euler
+    at a tenth of it at every frame, the energy balance closed."""
+    tp = gd.rectangle(3, 8, 6)
+    table = "300:1300, 333:1700, 400:2000, 500:2300"
+    run_default = gd.simulate(tp, gd.Parameters(cooldown=10.0, specific_heat_table=table))
+    dt = run_default.attrs["time_step_used"]
+    fine = gd.simulate(
+        tp, gd.Parameters(cooldown=10.0, specific_heat_table=table, time_step=dt / 10)
+    )
+    assert np.nanmax(np.abs(run_default.temperature.values - fine.temperature.values)) < 0.5
+    assert run_default.attrs["energy_balance_relative_error"] < 1e-9
+
+
+def test_table_from_a_csv_file(tmp_path):
+    path = tmp_path / "cp.csv"
+    path.write_text("temperature_K,cp_J_per_kgK\n300,1200\n500,2400\n")
+    table = parse_table(str(path))
+    np.testing.assert_array_equal(table.T, [300.0, 500.0])
+    assert table.specific_heat(np.array([400.0]))[0] == pytest.approx(1800.0)
+
+
+@pytest.mark.parametrize(
+    ("value", "message"),
+    [
+        ("300:1200", "at least two points"),
+        ("400:1200, 300:1500", "must increase"),
+        ("300:1200, 400:-5", "must be positive"),
+        ("300:1200, 400:abc", "expected TEMPERATURE, VALUE"),
+        ("{dir}/missing.csv", "cannot read"),
+    ],
+)
+def test_bad_tables_one_line(tmp_path, value, message):
+    r = run_cli(
+        "rectangle",
+        "--dataset",
+        "1",
+        "--set",
+        f"specific_heat_table={value.format(dir=tmp_path)}",
+        "-o",
+        str(tmp_path / "r.nc"),
+    )
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], lines
