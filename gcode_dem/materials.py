@@ -19,7 +19,9 @@ from .errors import ParameterError
 MATERIAL_FIELDS = (
     "density",
     "specific_heat",
+    "specific_heat_table",
     "conductivity",
+    "conductivity_table",
     "glass_transition_temperature",
     "bond_temperature",
     "emissivity",
@@ -34,6 +36,8 @@ MATERIAL_FIELDS = (
 )
 
 _WLF = {"healing_model": "wlf", "wlf_c1": 17.44, "wlf_c2": 51.6, "bond_temperature": None}
+#: the built-in materials' properties are constants (a table of the user's replaces one)
+_CONSTANT = {"specific_heat_table": None, "conductivity_table": None}
 
 #: name -> values (SI); docs/materials.md gives each value's source.
 MATERIALS: dict[str, dict[str, Any]] = {
@@ -49,6 +53,7 @@ MATERIALS: dict[str, dict[str, Any]] = {
         "reptation_reference_temperature": 473.15,
         "healing_activation_energy": 1.0e5,
         **_WLF,
+        **_CONSTANT,
     },
     "petg": {
         "density": 1270.0,
@@ -62,6 +67,7 @@ MATERIALS: dict[str, dict[str, Any]] = {
         "reptation_reference_temperature": 513.15,
         "healing_activation_energy": 1.0e5,
         **_WLF,
+        **_CONSTANT,
     },
     "abs": {
         "density": 1040.0,
@@ -75,6 +81,7 @@ MATERIALS: dict[str, dict[str, Any]] = {
         "reptation_reference_temperature": 523.15,
         "healing_activation_energy": 1.0e5,
         **_WLF,
+        **_CONSTANT,
     },
     "asa": {
         "density": 1070.0,
@@ -88,6 +95,7 @@ MATERIALS: dict[str, dict[str, Any]] = {
         "reptation_reference_temperature": 523.15,
         "healing_activation_energy": 1.0e5,
         **_WLF,
+        **_CONSTANT,
     },
     "pc": {
         "density": 1200.0,
@@ -101,6 +109,7 @@ MATERIALS: dict[str, dict[str, Any]] = {
         "reptation_reference_temperature": 543.15,
         "healing_activation_energy": 1.0e5,
         **_WLF,
+        **_CONSTANT,
     },
     "pa12": {
         "density": 1010.0,
@@ -118,6 +127,7 @@ MATERIALS: dict[str, dict[str, Any]] = {
         "healing_activation_energy": 6.0e4,
         "wlf_c1": 17.44,
         "wlf_c2": 51.6,
+        **_CONSTANT,
     },
 }
 

@@ -85,6 +85,15 @@ class Network:
     n_faces: int = N_FACES
     enthalpy: Enthalpy | None = None  # a temperature-dependent specific heat
     mass: np.ndarray | None = None  # kg per element (with ``enthalpy``)
+    #: a temperature-dependent conductivity: its table and each element's half-resistance
+    #: times conductivity, K m / W * W/(m K) = K/W * W/(m K) (``length / contact_area``)
+    conductivity_table: Enthalpy | None = None
+    half_length_area: np.ndarray | None = None
+
+    @property
+    def nonlinear(self) -> bool:
+        """Whether a property depends on temperature."""
+        return self.enthalpy is not None or self.conductivity_table is not None
 
     @property
     def n(self) -> int:
@@ -147,7 +156,14 @@ def build_network(
     capacity_jk = mass * (enthalpy.minimum if enthalpy else params.specific_heat)  # eq. 3
     contact_area = params.contact_area_fraction * area  # eq. 4
     length = params.characteristic_length_ratio * radius  # eq. 7
-    half_resistance = length / (params.conductivity * contact_area)  # eq. 6
+    k_table = (
+        parse_table(params.conductivity_table, "conductivity_table")
+        if params.conductivity_table
+        else None
+    )
+    # (with a k table, the conductances are the largest: what bounds the stable step)
+    k = float(k_table.cp.max()) if k_table else params.conductivity
+    half_resistance = length / (k * contact_area)  # eq. 6
     i, j = contacts.first, contacts.second
     conductance = 2.0 / (half_resistance[i] + half_resistance[j])
     plate = np.where(contacts.plate, params.plate_conductivity * contact_area / length, 0.0)
@@ -168,4 +184,6 @@ def build_network(
         interface_weight=half_resistance[j] / (half_resistance[i] + half_resistance[j]),
         enthalpy=enthalpy,
         mass=mass if enthalpy else None,
+        conductivity_table=k_table,
+        half_length_area=length / contact_area if k_table else None,
     )

@@ -137,6 +137,11 @@ class Parameters:
     plate_cooling_rate: float = param(0.08334, "K s-1", up_to(1e3, low_open=False))
     """Rate at which the plate cools towards ambient once the print is done, K/s (Table 1)."""
     conductivity: float = param(0.13, "W m-1 K-1", up_to(CONDUCTIVE))
+    conductivity_table: str | None = param(None, "K:W m-1 K-1", Check("name", optional=True))
+    """Conductivity against temperature, interpolated linearly, instead of the constant
+    ``conductivity``: ``"300:0.13, 450:0.18"`` or a CSV file of two columns (K, W/(m K));
+    each element's half of a contact conducts at its own temperature. Stepped by explicit
+    Euler throughout."""
     """Thermal conductivity of PLA, W/(m K) (Table 1)."""
     plate_conductivity: float = param(0.8, "W m-1 K-1", up_to(CONDUCTIVE))
     """Thermal conductivity of the glass build plate, W/(m K) (Table 1)."""

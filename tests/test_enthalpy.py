@@ -158,3 +158,62 @@ def test_bad_tables_one_line(tmp_path, value, message):
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0], lines
+
+
+# --------------------------------------------------------------------------- k(T)
+def test_two_elements_with_a_conductivity_table_follow_the_ode():
+    """Two insulated equal elements, k linear in T, each half of the contact at its own
+    element's temperature: against the ODE solved to 1e-10 by scipy."""
+    from scipy.integrate import solve_ivp
+
+    c, la = 7.5e-5, 800.0  # J/K; length / contact area, 1/m (a 0.4 mm sphere)
+    table = parse_table("300:0.05, 500:0.45", "conductivity_table")
+    g_max = 2.0 / (2 * la / 0.45)
+    base = two_element_network(g_max, c)
+    net = Network(
+        **{**base.__dict__, "conductivity_table": table, "half_length_area": np.full(2, la)}
+    )
+    params = gd.Parameters(cooldown=2.0, plate_temperature=298.0, method="euler")
+    times = np.linspace(0, 2, 41)
+    sched = Schedule(print_end=0.0, end=2.0, output_times=times, instants=np.zeros(6))
+    sink = MemorySink()
+    t_dep = np.array([493.0, 313.0])
+    energy, _ = run(Problem(net, np.zeros(2), t_dep, sched, params, 1e-5), Observers(sink))
+    got = np.array(sink.frames)
+
+    def rhs(t, T):
+        k = np.interp(T, table.T, table.cp)
+        g = 2.0 / (la / k[0] + la / k[1])
+        return [g * (T[1] - T[0]) / c, g * (T[0] - T[1]) / c]
+
+    want = solve_ivp(rhs, (0, 2), t_dep, t_eval=times, rtol=1e-10, atol=1e-10).y.T
+    assert np.max(np.abs(got - want)) < 0.02
+    np.testing.assert_allclose(got.sum(axis=1), t_dep.sum(), rtol=1e-13)
+    assert energy.relative_error < 1e-10
+    # the exchange is still going on at the first frame
+    assert abs(got[1, 0] - got[1, 1]) > 10.0  # (not yet equal at 0.05 s)
+
+
+def test_constant_conductivity_table_reproduces_constant_k():
+    tp = gd.rectangle(3, 8, 6)
+    p = dict(method="euler", cooldown=30.0, time_step=0.004)
+    ref = gd.simulate(tp, gd.Parameters(**p))
+    got = gd.simulate(tp, gd.Parameters(**p, conductivity_table="250:0.13, 600:0.13"))
+    assert np.nanmax(np.abs(got.temperature.values - ref.temperature.values)) < 1e-9
+    both = gd.simulate(
+        tp, gd.Parameters(**p, conductivity_table="300:0.1, 500:0.3", specific_heat_table=LINEAR)
+    )
+    assert both.attrs["energy_balance_relative_error"] < 1e-9
+
+
+def test_bad_conductivity_table(tmp_path):
+    r = run_cli(
+        "rectangle",
+        "--dataset",
+        "1",
+        "--set",
+        "conductivity_table=300:0.1",
+        "-o",
+        str(tmp_path / "r.nc"),
+    )
+    assert r.returncode == 2 and "conductivity_table" in r.stderr and "two points" in r.stderr

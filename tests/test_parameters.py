@@ -130,7 +130,7 @@ def test_every_field_declares_its_check_and_each_check_refuses_the_wrong_kind():
     for f in dataclasses.fields(gd.Parameters):
         assert isinstance(f.metadata["check"], Check), f.name
         kind = f.metadata["check"].kind
-        wrong = {"choice": "nonsense", "flag": 1, "number": "1.0", "integer": 1.5}[kind]
+        wrong = {"choice": "nonsense", "flag": 1, "number": "1.0", "integer": 1.5, "name": 5}[kind]
         with pytest.raises(gd.ParameterError) as info:
             gd.Parameters(**{f.name: wrong})
         assert info.value.name == f.name

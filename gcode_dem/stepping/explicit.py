@@ -21,7 +21,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from .events import EVENT_RESOLUTION, merge_times, plate_temperature
-from .kernels import Operator, augmented_step_matrix, euler_steps, heun_steps, product_adder
+from .kernels import (
+    Operator,
+    augmented_step_matrix,
+    conduction_adder,
+    euler_steps,
+    heun_steps,
+    product_adder,
+)
 from .problem import Observers, Problem
 from .state import State
 
@@ -138,6 +145,7 @@ class _ExplicitRun:
         net = problem.network
         rad = net.face_radiation[:na] * st.n_open[:na] if self.use_radiation else None
         heat = None if net.enthalpy is None else (net.enthalpy, net.mass[:na])
+        conduction = None if net.conductivity_table is None else conduction_adder(net, na)
         op = Operator(
             self.add_k,
             na,
@@ -149,6 +157,7 @@ class _ExplicitRun:
             t_amb,
             radiation=rad,
             enthalpy=heat,
+            conduction=conduction,
         )
         record = self.observers.record
         if self.heun:

@@ -55,6 +55,7 @@ class Operator:
     quad: np.ndarray | None = None
     radiation: np.ndarray | None = None  # W/K^4 of the first n elements (Euler only)
     enthalpy: tuple | None = None  # (Enthalpy, mass (n,) kg): cp(T), Euler only
+    conduction: Callable[[np.ndarray, np.ndarray], None] | None = None  # k(T), Euler only
 
 
 def heun_steps(
@@ -348,8 +349,12 @@ def euler_steps(
         lost += dt * (float(air @ Tv) - t_amb * air_sum)
         gained += dt * (gp_sum * plate[s] - float(gp @ Tv))
         qv.fill(0.0)
-        add_k(T, qv)
-        np.multiply(diag, Tv, out=tv)
+        if op.conduction is not None:  # k(T): contact fluxes at this step's conductances
+            op.conduction(Tv, qv)
+            np.multiply(air + gp, Tv, out=tv)
+        else:
+            add_k(T, qv)
+            np.multiply(diag, Tv, out=tv)
         qv -= tv
         qv += fixed
         np.multiply(gp, plate[s], out=tv)
@@ -369,3 +374,21 @@ def euler_steps(
         if record is not None:
             record.step(t_ref + s * dt, dt, Tv - qv, Tv, printing=printing)
     return lost, gained
+
+
+def conduction_adder(network, na: int) -> Callable[[np.ndarray, np.ndarray], None]:  # noqa: ANN001
+    """``add(T, out)``: the heat each of the first ``na`` elements gains through its
+    contacts, W, each half of a contact conducting at its element's temperature
+    (``network.conductivity_table``)."""
+    table, la = network.conductivity_table, network.half_length_area
+    active = network.second < na  # (first < second: both deposited)
+    i, j = network.first[active], network.second[active]
+    ri, rj = la[i], la[j]
+
+    def add(T: np.ndarray, out: np.ndarray) -> None:
+        k = table.specific_heat(T)  # (the table's values, interpolated: here k)
+        g = 2.0 / (ri / k[i] + rj / k[j])
+        q = g * (T[j] - T[i])
+        out += np.bincount(i, q, len(out)) - np.bincount(j, q, len(out))
+
+    return add

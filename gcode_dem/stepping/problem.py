@@ -53,8 +53,8 @@ class Problem:
 
     @property
     def nonlinear(self) -> bool:
-        """Radiation or a temperature-dependent specific heat: explicit Euler throughout."""
-        return self.radiation or self.network.enthalpy is not None
+        """Radiation or a temperature-dependent property: explicit Euler throughout."""
+        return self.radiation or self.network.nonlinear
 
     def plate(self, t: float) -> float:
         """Plate temperature at ``t``, K."""
