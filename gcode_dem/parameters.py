@@ -128,7 +128,8 @@ class Parameters:
     specific_heat_table: str | None = param(None, "K:J kg-1 K-1", Check("name", optional=True))
     """Specific heat against temperature, interpolated linearly, instead of the constant
     ``specific_heat``: ``"300:1300, 333:1600, 400:1900"`` or a CSV file of two columns (K,
-    J/(kg K)); the balance then counts enthalpy. Stepped by explicit Euler throughout."""
+    J/(kg K)); the balance then counts enthalpy. Stepped explicitly to the end (Heun's, or
+    Euler's with the Euler methods)."""
     """Specific heat capacity of PLA, J/(kg K) (Table 1)."""
     density: float = param(1240.0, "kg m-3", up_to(1e5))
     """Density of PLA, kg/m^3 (Table 1)."""
@@ -140,8 +141,8 @@ class Parameters:
     conductivity_table: str | None = param(None, "K:W m-1 K-1", Check("name", optional=True))
     """Conductivity against temperature, interpolated linearly, instead of the constant
     ``conductivity``: ``"300:0.13, 450:0.18"`` or a CSV file of two columns (K, W/(m K));
-    each element's half of a contact conducts at its own temperature. Stepped by explicit
-    Euler throughout."""
+    each element's half of a contact conducts at its own temperature. Stepped explicitly to
+    the end, as with ``specific_heat_table``."""
     """Thermal conductivity of PLA, W/(m K) (Table 1)."""
     plate_conductivity: float = param(0.8, "W m-1 K-1", up_to(CONDUCTIVE))
     """Thermal conductivity of the glass build plate, W/(m K) (Table 1)."""

@@ -217,3 +217,40 @@ def test_bad_conductivity_table(tmp_path):
         str(tmp_path / "r.nc"),
     )
     assert r.returncode == 2 and "conductivity_table" in r.stderr and "two points" in r.stderr
+
+
+# --------------------------------------------------------------------------- Heun's steps
+def test_linear_cp_with_heun_converges_at_second_order():
+    steps = [8e-3, 4e-3, 2e-3, 1e-3]
+    errors = []
+    for h in steps:
+        model = single_element_model(
+            dt=h, cooldown=0.2, method="heun+trbdf2", specific_heat_table=LINEAR
+        )
+        ds = gd.run_model(model)
+        exact = exact_linear_cp(model, ds.time.values)
+        errors.append(np.max(np.abs(ds.temperature.values[:, 0] - exact)))
+        assert ds.attrs["energy_balance_relative_error"] < 1e-12
+    assert fitted_order(steps, errors) == pytest.approx(2.0, abs=0.15), errors
+
+
+def test_constant_tables_reproduce_heun():
+    tp = gd.rectangle(3, 8, 6)
+    p = dict(method="heun+trbdf2", cooldown=2.0, time_step=0.002)  # (explicit for 3 s)
+    ref = gd.simulate(tp, gd.Parameters(**p))
+    for table in (
+        {"specific_heat_table": "250:1800, 600:1800"},
+        {"conductivity_table": "250:0.13, 600:0.13"},
+    ):
+        got = gd.simulate(tp, gd.Parameters(**p, **table))
+        assert np.nanmax(np.abs(got.temperature.values - ref.temperature.values)) < 1e-9
+
+
+def test_euler_with_a_table_stays_within_half_a_kelvin():
+    tp = gd.rectangle(3, 8, 6)
+    table = "300:1300, 333:1700, 400:2000, 500:2300"
+    p = dict(cooldown=10.0, specific_heat_table=table, conductivity_table="300:0.1, 500:0.3")
+    run_euler = gd.simulate(tp, gd.Parameters(method="euler", **p))
+    dt = run_euler.attrs["time_step_used"]
+    fine = gd.simulate(tp, gd.Parameters(method="euler", time_step=dt / 10, **p))
+    assert np.nanmax(np.abs(run_euler.temperature.values - fine.temperature.values)) < 0.5

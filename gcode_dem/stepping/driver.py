@@ -155,7 +155,7 @@ def choose_time_step(
             )
         return float(params.time_step)
     fraction = METHODS[params.method].stability_fraction if params.method in METHODS else 40.0
-    if network.nonlinear:
+    if network.nonlinear and params.method in ("euler", "euler+trbdf2"):
         # stepped by Euler throughout (first order): a fortieth of the limit keeps it
         # within 0.25 K of a fine run (1.07 K at a tenth; tests/test_enthalpy.py)
         fraction = max(fraction, ENTHALPY_STABILITY_FRACTION)

@@ -27,6 +27,7 @@ from .kernels import (
     conduction_adder,
     euler_steps,
     heun_steps,
+    heun_steps_tabled,
     product_adder,
 )
 from .problem import Observers, Problem
@@ -64,7 +65,9 @@ class _ExplicitRun:
         self.problem, self.observers, self.state = problem, observers, state
         self.use_radiation = problem.radiation
         self.nonlinear = problem.nonlinear
-        self.heun = method.heun and not self.nonlinear
+        # a table of properties: Heun's or Euler's steps to the end; radiation: Euler's
+        self.heun = method.heun and not self.use_radiation
+        self.tabled = problem.network.nonlinear and not self.use_radiation
         self.implicit_cooldown = method.implicit_cooldown and not self.nonlinear
         p, sched, eps = problem.params, problem.schedule, EVENT_RESOLUTION
         self.cooling_done = sched.print_end + p.plate_cooling_duration()
@@ -160,7 +163,9 @@ class _ExplicitRun:
             conduction=conduction,
         )
         record = self.observers.record
-        if self.heun:
+        if self.heun and self.tabled:
+            lost, gained = heun_steps_tabled(op, st.T, tp, offsets, float(t_k), record, not cooling)
+        elif self.heun:
             lost, gained, _ = heun_steps(op, st.T, tp, offsets, float(t_k), record, not cooling)
         else:
             lost, gained = euler_steps(op, st.T, tp, t_k, dt, record, not cooling)

@@ -392,3 +392,62 @@ def conduction_adder(network, na: int) -> Callable[[np.ndarray, np.ndarray], Non
         out += np.bincount(i, q, len(out)) - np.bincount(j, q, len(out))
 
     return add
+
+
+def heun_steps_tabled(
+    op: Operator,
+    T: np.ndarray,
+    plate: np.ndarray,
+    offsets: np.ndarray,
+    t_ref: float,
+    record: ElementRecord | None,
+    printing: bool,
+) -> tuple[float, float]:
+    """Heun's steps with temperature-dependent properties (``op.enthalpy`` and/or
+    ``op.conduction``): ``H* = H + dt F(T)``, ``H1 = H + dt (F(T) + F(T*)) / 2`` on each
+    element's enthalpy ``H`` (``C T`` without a cp table), temperatures read back from it;
+    conservative as a mean of fluxes. Returns the energy lost to air and gained from the
+    plate, J."""
+    n, t_amb = op.n, op.t_amb
+    air, gp = op.air[:n], op.gp[:n]
+    heat, mass = op.enthalpy if op.enthalpy is not None else (None, None)
+    cap = None if heat is not None else 1.0 / op.w[:n]
+    m = len(offsets) - 1
+    dt = float(offsets[1] - offsets[0])
+    Tv = T[:n]
+    sums = np.zeros(n)
+    leak = air + gp
+
+    def flux(temps: np.ndarray, i: int) -> np.ndarray:
+        out = np.zeros(n)
+        if op.conduction is not None:
+            op.conduction(temps, out)
+        else:
+            full = T.copy()
+            full[:n] = temps
+            op.add_k(full, out)
+            out -= (op.diag[:n] - leak) * temps
+        return out - leak * temps + op.fixed[:n] + gp * plate[i]
+
+    def enthalpy(temps: np.ndarray) -> np.ndarray:
+        return mass * heat.enthalpy(temps) if heat is not None else cap * temps
+
+    def temperature(h: np.ndarray) -> np.ndarray:
+        return heat.temperature(h / mass) if heat is not None else h / cap
+
+    for i in range(m):
+        before = Tv.copy()
+        h0 = enthalpy(before)
+        f0 = flux(before, i)
+        trial = temperature(h0 + dt * f0)
+        f1 = flux(trial, i + 1)
+        Tv[:] = temperature(h0 + 0.5 * dt * (f0 + f1))
+        sums += before
+        sums += trial
+        if record is not None:
+            record.step(t_ref + offsets[i], dt, before, Tv, printing=printing)
+    lost = 0.5 * dt * (float(air @ sums) - 2 * m * t_amb * float(air.sum()))
+    gained = (
+        0.5 * dt * (float(gp.sum()) * float(plate[:-1].sum() + plate[1:].sum()) - float(gp @ sums))
+    )
+    return lost, gained

@@ -53,7 +53,7 @@ class Problem:
 
     @property
     def nonlinear(self) -> bool:
-        """Radiation or a temperature-dependent property: explicit Euler throughout."""
+        """Radiation or a temperature-dependent property: explicit steps to the end."""
         return self.radiation or self.network.nonlinear
 
     def plate(self, t: float) -> float:
