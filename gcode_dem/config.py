@@ -23,24 +23,25 @@ def parse_assignment(text: str) -> tuple[str, str]:
     return name.strip(), value.strip()
 
 
-def read_toml(path: str | Path) -> dict[str, Any]:
-    """The parameters of a TOML file: its top-level keys or a ``[parameters]`` table."""
+def read_toml(path: str | Path, table: str = "parameters", name: str = "config") -> dict[str, Any]:
+    """The parameters of a TOML file: its top-level keys or a ``[table]`` table (errors
+    name the parameter ``name``)."""
     path = Path(path)
     try:
         with path.open("rb") as fh:
             data = tomllib.load(fh)
     except FileNotFoundError:
-        raise ParameterError("config", f"{path}: no such file") from None
+        raise ParameterError(name, f"{path}: no such file") from None
     except IsADirectoryError:
-        raise ParameterError("config", f"{path}: is a directory") from None
+        raise ParameterError(name, f"{path}: is a directory") from None
     except OSError as exc:
-        raise ParameterError("config", f"{path}: {exc.strerror}") from None
+        raise ParameterError(name, f"{path}: {exc.strerror}") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ParameterError("config", f"{path}: malformed TOML: {exc}") from None
-    table = data.get("parameters", data)
-    if not isinstance(table, dict):
-        raise ParameterError("config", f"{path}: [parameters] must be a table")
-    return table
+        raise ParameterError(name, f"{path}: malformed TOML: {exc}") from None
+    values = data.get(table, data)
+    if not isinstance(values, dict):
+        raise ParameterError(name, f"{path}: [{table}] must be a table")
+    return values
 
 
 def coerce(name: str, value: Any, kind: str) -> Any:

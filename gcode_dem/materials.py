@@ -9,7 +9,6 @@ and which values are estimates, are in docs/materials.md.
 
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -147,18 +146,9 @@ def material_values(name: str) -> tuple[str, dict[str, Any]]:
 
 
 def _from_toml(path: Path) -> tuple[str, dict[str, Any]]:
-    try:
-        with path.open("rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError:
-        raise ParameterError("material", f"{path}: no such file") from None
-    except OSError as exc:
-        raise ParameterError("material", f"{path}: {exc.strerror}") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ParameterError("material", f"{path}: malformed TOML: {exc}") from None
-    table = data.get("material", data)
-    if not isinstance(table, dict):
-        raise ParameterError("material", f"{path}: [material] must be a table")
+    from .config import read_toml
+
+    table = read_toml(path, "material", "material")
     table = dict(table)
     label = str(table.pop("name", path.stem))
     for key in table:

@@ -115,11 +115,18 @@ def heun_steps(
         sums += trial
         if record is not None:
             record.step(t_ref + offsets[i], dt, before, Tv, printing=printing)
-    lost = 0.5 * dt * (float(air[:n] @ sums) - 2 * m * t_amb * float(air[:n].sum()))
-    gained = (
-        0.5 * dt * (float(gv.sum()) * float(plate[:-1].sum() + plate[1:].sum()) - float(gv @ sums))
-    )
+    lost, gained = _heun_books(dt, m, air[:n], gv, sums, plate, t_amb)
     return lost, gained, sums
+
+
+def _heun_books(dt, m, air, gp, sums, plate, t_amb) -> tuple[float, float]:  # noqa: ANN001
+    """Energy lost to air and gained from the plate over ``m`` Heun steps, J, from the sum
+    of ``T + T*`` (the very fluxes of the steps)."""
+    lost = 0.5 * dt * (float(air @ sums) - 2 * m * t_amb * float(air.sum()))
+    gained = (
+        0.5 * dt * (float(gp.sum()) * float(plate[:-1].sum() + plate[1:].sum()) - float(gp @ sums))
+    )
+    return lost, gained
 
 
 @dataclass(frozen=True, eq=False)
@@ -446,8 +453,4 @@ def heun_steps_tabled(
         sums += trial
         if record is not None:
             record.step(t_ref + offsets[i], dt, before, Tv, printing=printing)
-    lost = 0.5 * dt * (float(air @ sums) - 2 * m * t_amb * float(air.sum()))
-    gained = (
-        0.5 * dt * (float(gp.sum()) * float(plate[:-1].sum() + plate[1:].sum()) - float(gp @ sums))
-    )
-    return lost, gained
+    return _heun_books(dt, m, air, gp, sums, plate, t_amb)
