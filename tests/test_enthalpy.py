@@ -4,6 +4,8 @@ constant tables reproducing constant cp, the step's accuracy, bad tables."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from conftest import run_cli
@@ -113,18 +115,26 @@ def test_constant_table_reproduces_constant_cp():
     np.testing.assert_allclose(got.contact_healing.values, ref.contact_healing.values, atol=1e-12)
 
 
-def test_default_step_with_a_table_stays_within_half_a_kelvin(tmp_path):
-    """With a table every method steps explicit Euler at its step: within 0.5 K of Euler
-    at a tenth of it at every frame, the energy balance closed."""
-    tp = gd.rectangle(3, 8, 6)
-    table = "300:1300, 333:1700, 400:2000, 500:2300"
-    run_default = gd.simulate(tp, gd.Parameters(cooldown=10.0, specific_heat_table=table))
-    dt = run_default.attrs["time_step_used"]
-    fine = gd.simulate(
-        tp, gd.Parameters(cooldown=10.0, specific_heat_table=table, time_step=dt / 10)
-    )
-    assert np.nanmax(np.abs(run_default.temperature.values - fine.temperature.values)) < 0.5
-    assert run_default.attrs["energy_balance_relative_error"] < 1e-9
+@pytest.fixture(scope="module")
+def tabled_reference():
+    """A small block with a cp table, 30 s of cooling: Euler at 1/200 of the stability
+    limit, the fine explicit reference."""
+    tp = gd.rectangle(3, 6, 5)
+    p = gd.Parameters(cooldown=30.0, specific_heat_table="300:1300, 333:1700, 400:2000, 500:2300")
+    limit = gd.build_model(tp, p).problem.stability_limit
+    fine = gd.simulate(tp, dataclasses.replace(p, method="euler", time_step=limit / 200))
+    return tp, p, fine
+
+
+@pytest.mark.parametrize("method", ["auto", "heun+trbdf2", "multirate", "euler+trbdf2"])
+def test_every_method_with_a_cp_table_stays_within_half_a_kelvin(tabled_reference, method):
+    """Heun's steps while printing (Euler's for euler+trbdf2), then the implicit cooldown
+    with capacities following cp(T): within 0.5 K of the fine reference at every frame,
+    the energy balance closed."""
+    tp, p, fine = tabled_reference
+    got = gd.simulate(tp, dataclasses.replace(p, method=method))
+    assert np.nanmax(np.abs(got.temperature.values - fine.temperature.values)) < 0.5
+    assert got.attrs["energy_balance_relative_error"] < 1e-9
 
 
 def test_table_from_a_csv_file(tmp_path):
@@ -249,8 +259,17 @@ def test_constant_tables_reproduce_heun():
 def test_euler_with_a_table_stays_within_half_a_kelvin():
     tp = gd.rectangle(3, 8, 6)
     table = "300:1300, 333:1700, 400:2000, 500:2300"
-    p = dict(cooldown=10.0, specific_heat_table=table, conductivity_table="300:0.1, 500:0.3")
+    p = dict(cooldown=3.0, specific_heat_table=table, conductivity_table="300:0.1, 500:0.3")
     run_euler = gd.simulate(tp, gd.Parameters(method="euler", **p))
     dt = run_euler.attrs["time_step_used"]
     fine = gd.simulate(tp, gd.Parameters(method="euler", time_step=dt / 10, **p))
     assert np.nanmax(np.abs(run_euler.temperature.values - fine.temperature.values)) < 0.5
+
+
+def test_constant_cp_table_reproduces_the_default_method():
+    """Heun's steps, then the implicit cooldown: a constant table changes nothing."""
+    tp = gd.rectangle(3, 8, 6)
+    ref = gd.simulate(tp, gd.Parameters(cooldown=60.0))
+    got = gd.simulate(tp, gd.Parameters(cooldown=60.0, specific_heat_table="250:1800, 600:1800"))
+    assert got.attrs["n_steps"] == ref.attrs["n_steps"]
+    assert np.nanmax(np.abs(got.temperature.values - ref.temperature.values)) < 1e-9

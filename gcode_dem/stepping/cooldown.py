@@ -29,6 +29,10 @@ TRACKING_MAX_STEP = 1.0
 RECORD_PIECES = 8
 #: Each step of the ladder is this many times the last, up to the longest allowed.
 IMPLICIT_GROWTH = 2.0
+#: With a cp table, capacities are refreshed (and the systems refactorised) once an
+#: element's cp has moved this much since they were taken (1 % lets 0.7 K accumulate over
+#: dataset 1's cooldown, 0.1 % keeps it within 0.16 K of a fine run).
+CAPACITY_REFRESH = 0.001
 
 
 class _Hermite:
@@ -52,6 +56,19 @@ class Cooldown:
         self.problem, self.observers, self.state = problem, observers, state
         self.solvers: dict[float, Callable[[np.ndarray], np.ndarray]] = {}
         self._prev: tuple[np.ndarray, float] | None = None
+        self._cp: np.ndarray | None = None  # with a cp table: the cp the capacities hold
+
+    def _capacity(self, T: np.ndarray) -> np.ndarray:
+        """The capacities of this step, J/K: constant, or with a cp table ``m cp(T)`` taken
+        again (and the factorisations dropped) once a cp moved by CAPACITY_REFRESH."""
+        net = self.problem.network
+        if net.enthalpy is None:
+            return net.capacity
+        cp = net.enthalpy.specific_heat(T)
+        if self._cp is None or np.max(np.abs(cp / self._cp - 1.0)) > CAPACITY_REFRESH:
+            self._cp = cp
+            self.solvers.clear()
+        return net.mass * self._cp
 
     def _longest(self, t: float) -> float:
         """Longest step at ``t``: the part cools more and more slowly, so steps grow up to
@@ -75,7 +92,7 @@ class Cooldown:
         self._set_convection(self.t)
         return self
 
-    _RUN_STATE = ("t_start", "t", "h_target", "k_frame", "lost_air", "from_plate", "_prev")
+    _RUN_STATE = ("t_start", "t", "h_target", "k_frame", "lost_air", "from_plate", "_prev", "_cp")
 
     def snapshot(self) -> dict:
         return {name: getattr(self, name) for name in self._RUN_STATE}
@@ -124,7 +141,7 @@ class Cooldown:
         """One TR-BDF2 step from ``t``: frames inside it and the record; returns the energy
         lost to air and gained from the plate, J."""
         problem, st, obs = self.problem, self.state, self.observers
-        K, capacity, eps = problem.conductance_matrix, problem.network.capacity, EVENT_RESOLUTION
+        K, capacity, eps = problem.conductance_matrix, self._capacity(st.T), EVENT_RESOLUTION
         t_amb = problem.params.ambient_temperature
         T, diag, gp, c_air = st.T, st.diag, st.gp, st.hA * st.n_open
         g = TRBDF2_GAMMA * h
@@ -164,5 +181,9 @@ class Cooldown:
                 pieces = np.linspace(0.0, h, RECORD_PIECES + 1)
                 for s0, s1 in zip(pieces[:-1], pieces[1:], strict=True):
                     record.step(t + s0, s1 - s0, curve(s0), curve(s1), False)
+        heat = problem.network.enthalpy
+        if heat is not None:  # the heat the step moved, C (x - T), goes into the enthalpy
+            h1 = heat.enthalpy(T) + (capacity / problem.network.mass) * (x_end - T)
+            x_end = heat.temperature(h1)
         st.T = x_end
         return lost, gained
