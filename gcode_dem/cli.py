@@ -653,7 +653,8 @@ def _part_source(args: argparse.Namespace, params: Parameters):  # noqa: ANN202 
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from .sweep import Plan, iter_failed, parse_vary, read_table, save_sweep, sweep
+    from .dataset import save
+    from .sweep import Plan, iter_failed, parse_vary, read_table, sweep
 
     if bool(args.vary) == bool(args.table):
         raise GcodeDemError("sweep needs --vary NAME=VALUES (repeatable) or --table RUNS.csv")
@@ -681,7 +682,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     finally:
         if client is not None:
             client.close()
-    save_sweep(window, args.output)
+    save(window, args.output)
     wall = time.perf_counter() - start
     a = window.attrs
     print(

@@ -483,13 +483,6 @@ def _assemble(
     return xr.Dataset(data, coords=coords, attrs=attrs)
 
 
-def save_sweep(ds: xr.Dataset, path: str | Path) -> Path:
-    """Write a sweep's Dataset to NetCDF atomically."""
-    from .dataset import save
-
-    return save(ds, path)
-
-
 def iter_failed(ds: xr.Dataset) -> Iterable[tuple[dict, str]]:
     """(combination, error) of every failed run."""
     flat = ds["error"].stack(_run=ds["error"].dims) if ds["error"].ndim > 1 else ds["error"]

@@ -125,7 +125,7 @@ def write_page(result: Result, output: Path, budget: Budget | None = None) -> di
         row=1,
         col=1,
     )
-    statics = _static_traces(go, result, shown, step, budget)
+    statics = _static_traces(go, result, shown, budget)
     for trace in statics:
         fig.add_trace(trace, row=1, col=1)
     picked = _picked(result)
@@ -180,7 +180,7 @@ def _inferno() -> list[tuple[float, str]]:
     return [(float(f), c) for f, c in plotly.colors.get_colorscale("Inferno")]
 
 
-def _static_traces(go, result: Result, shown: np.ndarray, step: int, budget: Budget) -> list:  # noqa: ANN001
+def _static_traces(go, result: Result, shown: np.ndarray, budget: Budget) -> list:  # noqa: ANN001
     """Hidden traces the buttons switch to: per-element and per-contact results."""
     traces = []
     xyz = result.centres[shown] * MM
