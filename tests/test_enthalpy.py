@@ -115,22 +115,31 @@ def test_constant_table_reproduces_constant_cp():
     np.testing.assert_allclose(got.contact_healing.values, ref.contact_healing.values, atol=1e-12)
 
 
-@pytest.fixture(scope="module")
-def tabled_reference():
-    """A small block with a cp table, 30 s of cooling: Euler at 1/200 of the stability
-    limit, the fine explicit reference."""
+TABLES = {
+    "cp": {"specific_heat_table": "300:1300, 333:1700, 400:2000, 500:2300"},
+    "cp and k": {
+        "specific_heat_table": "300:1300, 333:1700, 400:2000, 500:2300",
+        "conductivity_table": "300:0.10, 400:0.16, 500:0.30",
+    },
+}
+
+
+@pytest.fixture(scope="module", params=list(TABLES))
+def tabled_reference(request):
+    """A small block with property tables, 30 s of cooling: Euler at 1/200 of the
+    stability limit, the fine explicit reference."""
     tp = gd.rectangle(3, 6, 5)
-    p = gd.Parameters(cooldown=30.0, specific_heat_table="300:1300, 333:1700, 400:2000, 500:2300")
+    p = gd.Parameters(cooldown=30.0, **TABLES[request.param])
     limit = gd.build_model(tp, p).problem.stability_limit
     fine = gd.simulate(tp, dataclasses.replace(p, method="euler", time_step=limit / 200))
     return tp, p, fine
 
 
 @pytest.mark.parametrize("method", ["auto", "heun+trbdf2", "multirate", "euler+trbdf2"])
-def test_every_method_with_a_cp_table_stays_within_half_a_kelvin(tabled_reference, method):
+def test_every_method_with_tables_stays_within_half_a_kelvin(tabled_reference, method):
     """Heun's steps while printing (Euler's for euler+trbdf2), then the implicit cooldown
-    with capacities following cp(T): within 0.5 K of the fine reference at every frame,
-    the energy balance closed."""
+    with capacities and conductances following the tables: within 0.5 K of the fine
+    reference at every frame, the energy balance closed."""
     tp, p, fine = tabled_reference
     got = gd.simulate(tp, dataclasses.replace(p, method=method))
     assert np.nanmax(np.abs(got.temperature.values - fine.temperature.values)) < 0.5
@@ -266,10 +275,32 @@ def test_euler_with_a_table_stays_within_half_a_kelvin():
     assert np.nanmax(np.abs(run_euler.temperature.values - fine.temperature.values)) < 0.5
 
 
-def test_constant_cp_table_reproduces_the_default_method():
+@pytest.mark.parametrize(
+    "table",
+    [{"specific_heat_table": "250:1800, 600:1800"}, {"conductivity_table": "250:0.13, 600:0.13"}],
+)
+def test_constant_tables_reproduce_the_default_method(table):
     """Heun's steps, then the implicit cooldown: a constant table changes nothing."""
     tp = gd.rectangle(3, 8, 6)
     ref = gd.simulate(tp, gd.Parameters(cooldown=60.0))
-    got = gd.simulate(tp, gd.Parameters(cooldown=60.0, specific_heat_table="250:1800, 600:1800"))
+    got = gd.simulate(tp, gd.Parameters(cooldown=60.0, **table))
     assert got.attrs["n_steps"] == ref.attrs["n_steps"]
     assert np.nanmax(np.abs(got.temperature.values - ref.temperature.values)) < 1e-9
+
+
+def test_a_tabled_run_resumes_to_the_uninterrupted_result(tmp_path, monkeypatch):
+    """The cooldown's lagged capacities and conductances are part of its checkpoint."""
+    from test_checkpoint import Crash, crash_after_checkpoint
+
+    tp = gd.rectangle(3, 6, 5)
+    p = gd.Parameters(cooldown=60.0, checkpoint_interval=1e6, **TABLES["cp and k"])
+    ref = gd.simulate(tp, dataclasses.replace(p, checkpoint_interval=0.0))
+    out = tmp_path / "r.nc"
+    t_save = ref.attrs["print_end_time"] + 20.0
+    with monkeypatch.context() as m:
+        crash_after_checkpoint(m, t_save, t_save + 10.0)
+        with pytest.raises(Crash):
+            gd.simulate(tp, p, output=out)
+    got = gd.simulate(tp, p, output=out, resume=True)
+    np.testing.assert_array_equal(got.temperature.values, ref.temperature.values)
+    assert got.attrs["energy_balance_relative_error"] < 1e-9

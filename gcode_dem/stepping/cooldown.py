@@ -57,6 +57,8 @@ class Cooldown:
         self.solvers: dict[float, Callable[[np.ndarray], np.ndarray]] = {}
         self._prev: tuple[np.ndarray, float] | None = None
         self._cp: np.ndarray | None = None  # with a cp table: the cp the capacities hold
+        self._k: np.ndarray | None = None  # with a k table: the k the conductances hold
+        self._links: tuple | None = None  # (K, diag) at ``_k``
 
     def _capacity(self, T: np.ndarray) -> np.ndarray:
         """The capacities of this step, J/K: constant, or with a cp table ``m cp(T)`` taken
@@ -80,9 +82,38 @@ class Cooldown:
             longest = min(longest, TRACKING_MAX_STEP)
         return longest
 
+    def _conduction(self, T: np.ndarray) -> tuple:
+        """``(K, diag)`` of this step: the network's, or with a k table the conductances at
+        ``k(T)`` taken again (and the factorisations dropped) once a k moved by
+        CAPACITY_REFRESH; symmetric either way, so the step conserves energy."""
+        net = self.problem.network
+        if net.conductivity_table is None:
+            return self.problem.conductance_matrix, self.state.diag
+        k = net.conductivity_table.specific_heat(T)  # (the table's values: here k)
+        if self._k is None or np.max(np.abs(k / self._k - 1.0)) > CAPACITY_REFRESH:
+            self._k, self._links = k, None
+            self.solvers.clear()
+        if self._links is None:
+            self._links = self._links_at(self._k)
+        return self._links
+
+    def _links_at(self, k: np.ndarray) -> tuple:
+        import scipy.sparse as sp
+
+        net, st = self.problem.network, self.state
+        i, j, la = net.first, net.second, net.half_length_area
+        g = 2.0 / (la[i] / k[i] + la[j] / k[j])
+        K = sp.csr_array(
+            (np.concatenate([g, g]), (np.concatenate([i, j]), np.concatenate([j, i]))),
+            shape=(net.n, net.n),
+        )
+        degree = np.bincount(i, g, net.n) + np.bincount(j, g, net.n)
+        return K, st.gp + st.hA * st.n_open + degree
+
     def _set_convection(self, t: float) -> None:
         if self.state.set_convection(t):
             self.solvers.clear()
+            self._links = None  # (their diagonal holds the convection)
 
     def start(self, t_start: float, h_first: float) -> Cooldown:
         """Begin at ``t_start`` with a first step of ``h_first``, s."""
@@ -93,6 +124,7 @@ class Cooldown:
         return self
 
     _RUN_STATE = ("t_start", "t", "h_target", "k_frame", "lost_air", "from_plate", "_prev", "_cp")
+    _RUN_STATE += ("_k",)
 
     def snapshot(self) -> dict:
         return {name: getattr(self, name) for name in self._RUN_STATE}
@@ -101,6 +133,7 @@ class Cooldown:
         for name in self._RUN_STATE:
             setattr(self, name, snapshot[name])
         self.solvers.clear()
+        self._links = None
 
     def run(self) -> None:
         problem, st, eps = self.problem, self.state, EVENT_RESOLUTION
@@ -141,9 +174,9 @@ class Cooldown:
         """One TR-BDF2 step from ``t``: frames inside it and the record; returns the energy
         lost to air and gained from the plate, J."""
         problem, st, obs = self.problem, self.state, self.observers
-        K, capacity, eps = problem.conductance_matrix, self._capacity(st.T), EVENT_RESOLUTION
-        t_amb = problem.params.ambient_temperature
-        T, diag, gp, c_air = st.T, st.diag, st.gp, st.hA * st.n_open
+        (K, diag), capacity = self._conduction(st.T), self._capacity(st.T)
+        eps, t_amb = EVENT_RESOLUTION, problem.params.ambient_temperature
+        T, gp, c_air = st.T, st.gp, st.hA * st.n_open
         g = TRBDF2_GAMMA * h
         tp0, tp_mid, tp1 = problem.plate(t), problem.plate(t + g), problem.plate(t + h)
         solvers = self.solvers

@@ -68,10 +68,8 @@ class _ExplicitRun:
         # a table of properties: Heun's or Euler's steps to the end; radiation: Euler's
         self.heun = method.heun and not self.use_radiation
         self.tabled = problem.network.nonlinear and not self.use_radiation
-        # (the implicit cooldown takes a cp table, not radiation or a k table)
-        net = problem.network
-        linear_k = net.conductivity_table is None and not self.use_radiation
-        self.implicit_cooldown = method.implicit_cooldown and linear_k
+        # (the implicit cooldown takes property tables, not radiation)
+        self.implicit_cooldown = method.implicit_cooldown and not self.use_radiation
         p, sched, eps = problem.params, problem.schedule, EVENT_RESOLUTION
         self.cooling_done = sched.print_end + p.plate_cooling_duration()
         gap = p.plate_temperature - p.ambient_temperature
