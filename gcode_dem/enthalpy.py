@@ -17,13 +17,24 @@ import numpy as np
 from .errors import ParameterError
 
 
-class Enthalpy:
-    """``h(T)``, J/kg, from a cp table (``temperatures`` K increasing, ``cp`` J/(kg K) > 0),
-    zero at the table's first temperature."""
+class Table:
+    """A property against temperature (``temperatures`` K increasing, ``values`` > 0),
+    linear between them and held at its end values beyond."""
+
+    def __init__(self, temperatures: np.ndarray, values: np.ndarray) -> None:
+        self.T = np.asarray(temperatures, dtype=float)
+        self.values = np.asarray(values, dtype=float)
+
+    def __call__(self, T: np.ndarray) -> np.ndarray:
+        return np.interp(T, self.T, self.values)
+
+
+class Enthalpy(Table):
+    """``h(T)``, J/kg, from a cp table (J/(kg K)), zero at the table's first temperature."""
 
     def __init__(self, temperatures: np.ndarray, cp: np.ndarray) -> None:
-        self.T = np.asarray(temperatures, dtype=float)
-        self.cp = np.asarray(cp, dtype=float)
+        super().__init__(temperatures, cp)
+        self.cp = self.values
         self.slope = np.diff(self.cp) / np.diff(self.T)
         dT = np.diff(self.T)
         self.h = np.concatenate([[0.0], np.cumsum(self.cp[:-1] * dT + 0.5 * self.slope * dT**2)])
@@ -32,9 +43,6 @@ class Enthalpy:
     def minimum(self) -> float:
         """The smallest cp anywhere, J/(kg K) (what bounds the stable explicit step)."""
         return float(self.cp.min())
-
-    def specific_heat(self, T: np.ndarray) -> np.ndarray:
-        return np.interp(T, self.T, self.cp)
 
     def enthalpy(self, T: np.ndarray) -> np.ndarray:
         """Specific enthalpy at ``T``, J/kg."""
@@ -61,8 +69,9 @@ class Enthalpy:
 
 
 def parse_table(text: str, name: str = "specific_heat_table") -> Enthalpy:
-    """A table given as ``"T1:cp1, T2:cp2, ..."`` or as the path of a CSV file of two
-    columns ``temperature`` (K), ``specific_heat`` (J/(kg K)) (a header line is allowed)."""
+    """A table given as ``"T1:v1, T2:v2, ..."`` or as the path of a CSV file of two
+    columns, temperature (K) and value (a header line is allowed); as an :class:`Enthalpy`
+    (whose enthalpy a k table simply does not use)."""
     text = str(text).strip()
     if ":" in text and not Path(text).is_file():
         where = f"{name} {text!r}"

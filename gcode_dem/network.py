@@ -24,7 +24,7 @@ import scipy.sparse as sp
 
 from .contacts import N_FACES, Contacts
 from .elements import Elements
-from .enthalpy import Enthalpy, parse_table
+from .enthalpy import Enthalpy, Table, parse_table
 from .parameters import Parameters
 
 STEFAN_BOLTZMANN = 5.670374419e-8  # W m-2 K-4 (CODATA 2018, exact)
@@ -87,7 +87,7 @@ class Network:
     mass: np.ndarray | None = None  # kg per element (with ``enthalpy``)
     #: a temperature-dependent conductivity: its table and each element's half-resistance
     #: times conductivity, K m / W * W/(m K) = K/W * W/(m K) (``length / contact_area``)
-    conductivity_table: Enthalpy | None = None
+    conductivity_table: Table | None = None
     half_length_area: np.ndarray | None = None
 
     @property
@@ -99,12 +99,23 @@ class Network:
     def n(self) -> int:
         return len(self.capacity)
 
-    def conductance_matrix(self) -> sp.csr_array:
-        """Symmetric off-diagonal conductances ``K[i, j] = G_ij``, shape (n, n), W/K."""
+    def conductance_matrix(self, conductance: np.ndarray | None = None) -> sp.csr_array:
+        """Symmetric off-diagonal conductances ``K[i, j] = G_ij``, shape (n, n), W/K (the
+        network's, or those given per contact)."""
+        g = self.conductance if conductance is None else conductance
         rows = np.concatenate([self.first, self.second])
         cols = np.concatenate([self.second, self.first])
-        vals = np.concatenate([self.conductance, self.conductance])
-        return sp.csr_array((vals, (rows, cols)), shape=(self.n, self.n))
+        return sp.csr_array((np.concatenate([g, g]), (rows, cols)), shape=(self.n, self.n))
+
+    def conductance_at(
+        self, k: np.ndarray, first: np.ndarray | None = None, second: np.ndarray | None = None
+    ) -> np.ndarray:
+        """With a conductivity table: the conductance of each contact (or of the pairs
+        ``first``, ``second``), each half at its element's conductivity ``k``, W/K."""
+        i = self.first if first is None else first
+        j = self.second if second is None else second
+        la = self.half_length_area
+        return 2.0 / (la[i] / k[i] + la[j] / k[j])
 
     def stability_limit(self, max_temperature: float) -> float:
         """Largest forward-Euler step that is stable in every activation state, s.
@@ -162,7 +173,7 @@ def build_network(
         else None
     )
     # (with a k table, the conductances are the largest: what bounds the stable step)
-    k = float(k_table.cp.max()) if k_table else params.conductivity
+    k = float(k_table.values.max()) if k_table else params.conductivity
     half_resistance = length / (k * contact_area)  # eq. 6
     i, j = contacts.first, contacts.second
     conductance = 2.0 / (half_resistance[i] + half_resistance[j])

@@ -151,7 +151,7 @@ def test_table_from_a_csv_file(tmp_path):
     path.write_text("temperature_K,cp_J_per_kgK\n300,1200\n500,2400\n")
     table = parse_table(str(path))
     np.testing.assert_array_equal(table.T, [300.0, 500.0])
-    assert table.specific_heat(np.array([400.0]))[0] == pytest.approx(1800.0)
+    assert table(np.array([400.0]))[0] == pytest.approx(1800.0)
 
 
 @pytest.mark.parametrize(

@@ -66,7 +66,7 @@ class Cooldown:
         net = self.problem.network
         if net.enthalpy is None:
             return net.capacity
-        cp = net.enthalpy.specific_heat(T)
+        cp = net.enthalpy(T)
         if self._cp is None or np.max(np.abs(cp / self._cp - 1.0)) > CAPACITY_REFRESH:
             self._cp = cp
             self.solvers.clear()
@@ -89,7 +89,7 @@ class Cooldown:
         net = self.problem.network
         if net.conductivity_table is None:
             return self.problem.conductance_matrix, self.state.diag
-        k = net.conductivity_table.specific_heat(T)  # (the table's values: here k)
+        k = net.conductivity_table(T)
         if self._k is None or np.max(np.abs(k / self._k - 1.0)) > CAPACITY_REFRESH:
             self._k, self._links = k, None
             self.solvers.clear()
@@ -98,17 +98,10 @@ class Cooldown:
         return self._links
 
     def _links_at(self, k: np.ndarray) -> tuple:
-        import scipy.sparse as sp
-
         net, st = self.problem.network, self.state
-        i, j, la = net.first, net.second, net.half_length_area
-        g = 2.0 / (la[i] / k[i] + la[j] / k[j])
-        K = sp.csr_array(
-            (np.concatenate([g, g]), (np.concatenate([i, j]), np.concatenate([j, i]))),
-            shape=(net.n, net.n),
-        )
-        degree = np.bincount(i, g, net.n) + np.bincount(j, g, net.n)
-        return K, st.gp + st.hA * st.n_open + degree
+        g = net.conductance_at(k)
+        degree = np.bincount(net.first, g, net.n) + np.bincount(net.second, g, net.n)
+        return net.conductance_matrix(g), st.gp + st.hA * st.n_open + degree
 
     def _set_convection(self, t: float) -> None:
         if self.state.set_convection(t):

@@ -53,15 +53,14 @@ class Method:
 #: the implicit cooldown (a fortieth: then within 0.25 K of a 0.5 ms run on the paper's
 #: parts). "heun+trbdf2": the same with Heun's second-order steps (a tenth). "multirate":
 #: Heun's steps for the newest elements, TR-BDF2 for the rest (docs/performance.md).
-#: With a temperature-dependent specific heat, the step is at most this fraction of the limit.
-ENTHALPY_STABILITY_FRACTION = 40.0
-
 METHODS: dict[str, Method] = {
     "euler": Method(Explicit(heun=False, implicit_cooldown=False), 5.0),
     "euler+trbdf2": Method(Explicit(heun=False, implicit_cooldown=True), 40.0),
     "heun+trbdf2": Method(Explicit(heun=True, implicit_cooldown=True), 10.0),
     "multirate": Method(Multirate(), 10.0, with_radiation="heun+trbdf2"),
 }
+#: With a property table the Euler methods step at most this fraction of the limit.
+ENTHALPY_STABILITY_FRACTION = 40.0
 
 
 def resolve_method(params: Parameters, n: int) -> str:

@@ -65,10 +65,10 @@ class _ExplicitRun:
         self.problem, self.observers, self.state = problem, observers, state
         self.use_radiation = problem.radiation
         self.nonlinear = problem.nonlinear
-        # a table of properties: Heun's or Euler's steps to the end; radiation: Euler's
+        # property tables: Heun's (or Euler's) kernel on the enthalpy, then the implicit
+        # cooldown as without them; radiation: Euler's steps to the end
         self.heun = method.heun and not self.use_radiation
         self.tabled = problem.network.nonlinear and not self.use_radiation
-        # (the implicit cooldown takes property tables, not radiation)
         self.implicit_cooldown = method.implicit_cooldown and not self.use_radiation
         p, sched, eps = problem.params, problem.schedule, EVENT_RESOLUTION
         self.cooling_done = sched.print_end + p.plate_cooling_duration()

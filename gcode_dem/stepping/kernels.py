@@ -387,15 +387,12 @@ def conduction_adder(network, na: int) -> Callable[[np.ndarray, np.ndarray], Non
     """``add(T, out)``: the heat each of the first ``na`` elements gains through its
     contacts, W, each half of a contact conducting at its element's temperature
     (``network.conductivity_table``)."""
-    table, la = network.conductivity_table, network.half_length_area
     active = network.second < na  # (first < second: both deposited)
     i, j = network.first[active], network.second[active]
-    ri, rj = la[i], la[j]
 
     def add(T: np.ndarray, out: np.ndarray) -> None:
-        k = table.specific_heat(T)  # (the table's values, interpolated: here k)
-        g = 2.0 / (ri / k[i] + rj / k[j])
-        q = g * (T[j] - T[i])
+        k = network.conductivity_table(T)
+        q = network.conductance_at(k, i, j) * (T[j] - T[i])
         out += np.bincount(i, q, len(out)) - np.bincount(j, q, len(out))
 
     return add
@@ -425,16 +422,15 @@ def heun_steps_tabled(
     sums = np.zeros(n)
     leak = air + gp
 
-    def flux(temps: np.ndarray, i: int) -> np.ndarray:
+    def flux(i: int) -> np.ndarray:
+        """The heat into each element at the state's present temperatures, W."""
         out = np.zeros(n)
         if op.conduction is not None:
-            op.conduction(temps, out)
+            op.conduction(Tv, out)
         else:
-            full = T.copy()
-            full[:n] = temps
-            op.add_k(full, out)
-            out -= (op.diag[:n] - leak) * temps
-        return out - leak * temps + op.fixed[:n] + gp * plate[i]
+            op.add_k(T, out)
+            out -= (op.diag[:n] - leak) * Tv
+        return out - leak * Tv + op.fixed[:n] + gp * plate[i]
 
     def enthalpy(temps: np.ndarray) -> np.ndarray:
         return mass * heat.enthalpy(temps) if heat is not None else cap * temps
@@ -445,9 +441,10 @@ def heun_steps_tabled(
     for i in range(m):
         before = Tv.copy()
         h0 = enthalpy(before)
-        f0 = flux(before, i)
+        f0 = flux(i)
         trial = temperature(h0 + dt * f0)
-        f1 = flux(trial, i + 1)
+        Tv[:] = trial  # the second stage sees the whole state at the trial values
+        f1 = flux(i + 1)
         Tv[:] = temperature(h0 + 0.5 * dt * (f0 + f1))
         sums += before
         sums += trial
