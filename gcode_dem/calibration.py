@@ -129,11 +129,12 @@ class Sampler:
                     f"{source}, line {p.lines[0]}: probe at {p.label} is outside the part "
                     f"(nearest element {dist[0] * 1e3:.2f} mm away)"
                 )
-            late = p.time[(p.time < -1e-9) | (p.time > end + 1e-9)]
-            if len(late):
-                bad = int(p.lines[np.flatnonzero((p.time < -1e-9) | (p.time > end + 1e-9))[0]])
+            outside = np.flatnonzero((p.time < -1e-9) | (p.time > end + 1e-9))
+            if len(outside):
+                k = outside[0]
                 raise GcodeDemError(
-                    f"{source}, line {bad}: time {late[0]:g} s is outside the run (0 to {end:g} s)"
+                    f"{source}, line {int(p.lines[k])}: time {p.time[k]:g} s is outside the run "
+                    f"(0 to {end:g} s)"
                 )
             weights = 1.0 / np.maximum(dist, 1e-9)
             self.rows.append((idx, weights))
