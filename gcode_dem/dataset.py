@@ -13,7 +13,8 @@ Public contract (later versions add to it, never rename):
 * dim ``contact`` with ``contact_first``, ``contact_second`` (element indices),
   ``contact_kind``, ``contact_face`` (face of the first element), ``contact_formed_time`` and
   the bond results ``contact_peak_temperature``, ``contact_bond_time``,
-  ``contact_time_to_last_below``, ``contact_healing``; ``plate_contact`` on ``element``.
+  ``contact_time_to_last_below``, ``contact_healing``, ``contact_cover_temperature``;
+  ``plate_contact`` on ``element``.
 """
 
 from __future__ import annotations
@@ -465,6 +466,7 @@ def bond_vars(bonds: Any, m: int) -> Fields:
     if bonds is None:  # track_bonds off: not followed
         nan = np.full(m, np.nan)
         r = {"peak": nan, "time_above": nan, "time_to_last_below": nan, "healing": nan}
+        r["cover_temperature"] = nan
     else:
         r = bonds.results()
     threshold = "the bonding threshold (attribute bond_threshold)"
@@ -480,6 +482,11 @@ def bond_vars(bonds: Any, m: int) -> Fields:
             r["healing"],
             "1",
             "degree of healing min(1, (integral dt / t_rep)^(1/4)) (reptation model)",
+        ),
+        "contact_cover_temperature": (
+            r["cover_temperature"],
+            "K",
+            "temperature of the earlier element when the later one was laid",
         ),
     }
 

@@ -110,7 +110,8 @@ def place_elements(toolpath: Toolpath) -> Elements:
     move = ext[k]
     start = toolpath.vertices[move]
     position = start + frac[:, None] * seg[k]
-    t0 = toolpath.time[move]
+    # (a dwell before the move passes before the nozzle moves)
+    t0 = toolpath.time[move] + toolpath.dwell[move]
     deposition_time = t0 + frac * (toolpath.time[move + 1] - t0)
     tangent = seg[k] / length[k][:, None]
 

@@ -32,6 +32,9 @@ MATERIAL_FIELDS = (
     "wlf_c1",
     "wlf_c2",
     "healing_activation_energy",
+    "nozzle_temperature_min",
+    "nozzle_temperature_max",
+    "max_cover_temperature",
 )
 
 _WLF = {"healing_model": "wlf", "wlf_c1": 17.44, "wlf_c2": 51.6, "bond_temperature": None}
@@ -53,6 +56,9 @@ MATERIALS: dict[str, dict[str, Any]] = {
         "healing_activation_energy": 1.0e5,
         **_WLF,
         **_CONSTANT,
+        "nozzle_temperature_min": 463.15,
+        "nozzle_temperature_max": 503.15,
+        "max_cover_temperature": 363.15,
     },
     "petg": {
         "density": 1270.0,
@@ -67,6 +73,9 @@ MATERIALS: dict[str, dict[str, Any]] = {
         "healing_activation_energy": 1.0e5,
         **_WLF,
         **_CONSTANT,
+        "nozzle_temperature_min": 493.15,
+        "nozzle_temperature_max": 523.15,
+        "max_cover_temperature": 384.15,
     },
     "abs": {
         "density": 1040.0,
@@ -81,6 +90,9 @@ MATERIALS: dict[str, dict[str, Any]] = {
         "healing_activation_energy": 1.0e5,
         **_WLF,
         **_CONSTANT,
+        "nozzle_temperature_min": 503.15,
+        "nozzle_temperature_max": 533.15,
+        "max_cover_temperature": 408.15,
     },
     "asa": {
         "density": 1070.0,
@@ -95,6 +107,9 @@ MATERIALS: dict[str, dict[str, Any]] = {
         "healing_activation_energy": 1.0e5,
         **_WLF,
         **_CONSTANT,
+        "nozzle_temperature_min": 508.15,
+        "nozzle_temperature_max": 538.15,
+        "max_cover_temperature": 403.15,
     },
     "pc": {
         "density": 1200.0,
@@ -109,6 +124,9 @@ MATERIALS: dict[str, dict[str, Any]] = {
         "healing_activation_energy": 1.0e5,
         **_WLF,
         **_CONSTANT,
+        "nozzle_temperature_min": 533.15,
+        "nozzle_temperature_max": 573.15,
+        "max_cover_temperature": 450.15,
     },
     "pa12": {
         "density": 1010.0,
@@ -127,6 +145,9 @@ MATERIALS: dict[str, dict[str, Any]] = {
         "wlf_c1": 17.44,
         "wlf_c2": 51.6,
         **_CONSTANT,
+        "nozzle_temperature_min": 513.15,
+        "nozzle_temperature_max": 543.15,
+        "max_cover_temperature": 413.15,
     },
 }
 
@@ -158,4 +179,17 @@ def _from_toml(path: Path) -> tuple[str, dict[str, Any]]:
                 f"{path}: {key!r} is not a material property (those are: "
                 f"{', '.join(MATERIAL_FIELDS)})",
             )
-    return label, table
+    return label, {**_window_of(table), **table}
+
+
+def _window_of(values: dict[str, Any]) -> dict[str, Any]:
+    """The process window a material file leaves out, from what it gives: the nozzle 20 K
+    either side of its deposition temperature, the cover limit its glass transition + 30 K
+    (PLA's rules; docs/optimize.md), so that no other material's window stays in force."""
+    out: dict[str, Any] = {}
+    if "deposition_temperature" in values:
+        out["nozzle_temperature_min"] = float(values["deposition_temperature"]) - 20.0
+        out["nozzle_temperature_max"] = float(values["deposition_temperature"]) + 20.0
+    if "glass_transition_temperature" in values:
+        out["max_cover_temperature"] = float(values["glass_transition_temperature"]) + 30.0
+    return out

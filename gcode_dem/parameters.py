@@ -201,6 +201,15 @@ class Parameters:
     """Glass transition temperature of PLA, K (60 C; 55-65 C in Farah, Anderson & Langer,
     Adv. Drug Deliv. Rev. 107, 2016). Elements above it can still weld."""
 
+    # --- the material's process window (what ``gcode-dem optimize`` keeps to) ---
+    nozzle_temperature_min: float = param(463.15, "K", up_to(HOT))
+    """Lowest nozzle temperature the material prints at, K (PLA: 190 C)."""
+    nozzle_temperature_max: float = param(503.15, "K", up_to(HOT))
+    """Highest nozzle temperature the material prints at, K (PLA: 230 C)."""
+    max_cover_temperature: float = param(363.15, "K", up_to(HOT))
+    """Highest temperature a layer may have when the next one covers it before it sags, K
+    (PLA: 90 C, the glass transition + 30 K; an estimate, docs/optimize.md)."""
+
     # --- bonds (docs/model.md, "Bonds") ---
     track_bonds: bool = param(True, "1", FLAG)
     """Follow every contact's interface temperature (bond time, healing; costs stepping
@@ -300,6 +309,12 @@ class Parameters:
                 "deposition_temperature",
                 f"{self.deposition_temperature!r} K is not above the ambient temperature "
                 f"{self.ambient_temperature!r} K",
+            )
+        if self.nozzle_temperature_min > self.nozzle_temperature_max:
+            raise ParameterError(
+                "nozzle_temperature_min",
+                f"{self.nozzle_temperature_min!r} K is above nozzle_temperature_max "
+                f"{self.nozzle_temperature_max!r} K",
             )
         if (
             self.plate_cooling_rate == 0

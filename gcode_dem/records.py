@@ -253,12 +253,18 @@ class FollowedRows:
         self._p_data[p] = self.pair_weights[ids].ravel()
 
 
+#: Per-contact arrays outside the followed rows' state that a sub-record carries.
+_KEPT = ("formed_time", "cover_temperature", "last_below", "ever_above", "_followed")
+
+
 class ContactRecord:
     """What every contact goes through, at the stepper's full step resolution.
 
     Attributes (all shape (m,), in the order of the contacts)
     ----------------------------------------------------------
     formed_time : s from the first deposition (deposition of the later element); NaN if never.
+    cover_temperature : temperature of the earlier element when the later one was laid
+        on or beside it, K; NaN if never.
     peak : highest interface temperature, K.
     time_above : time the interface spent at or above the threshold, s.
     last_below : time of its last crossing below the threshold, s; NaN if still above or
@@ -297,6 +303,7 @@ class ContactRecord:
         pair_elements = np.stack([self.first, self.second], axis=1)
         pair_weights = np.stack([self.weight, 1.0 - self.weight], axis=1)
         self.formed_time = np.full(m, np.nan)
+        self.cover_temperature = np.full(m, np.nan)
         self.peak = np.full(m, np.nan)
         self.time_above = np.zeros(m)
         self.last_below = np.full(m, np.nan)
@@ -373,6 +380,7 @@ class ContactRecord:
             "_tif": tif,
         }
         self.formed_time[ids] = time
+        self.cover_temperature[ids] = T[fa]
         self.ever_above[ids] |= above
         self._followed[ids] = True
         self._activations += 1
@@ -479,7 +487,7 @@ class ContactRecord:
         sub._setup(n_local, len(cand))
         for name, values in self._rows.read(cand, self).items():
             setattr(sub, name, values)
-        for name in ("formed_time", "last_below", "ever_above", "_followed"):
+        for name in _KEPT:
             setattr(sub, name, getattr(self, name)[cand])
         sub._hot_elements = self._hot_elements[elements]
         sub._ids = cand
@@ -492,7 +500,7 @@ class ContactRecord:
         follows and the rows do not join them."""
         sub._flush()
         ids = sub._ids
-        for name in (*self._STATE, "formed_time", "last_below", "ever_above", "_followed"):
+        for name in (*self._STATE, *_KEPT):
             getattr(self, name)[ids] = getattr(sub, name)
         self._hot_elements[sub._elements] = sub._hot_elements
         state = {name: getattr(sub, name) for name in self._STATE}
@@ -519,4 +527,5 @@ class ContactRecord:
             "time_above": np.where(formed, self.time_above, np.nan),
             "time_to_last_below": np.where(formed, to_last, np.nan),
             "healing": np.where(formed, healing, np.nan),
+            "cover_temperature": self.cover_temperature,
         }

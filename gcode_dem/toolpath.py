@@ -70,8 +70,11 @@ class Toolpath:
     fan: np.ndarray | None = None
     """Part-cooling fan in force during each move, 0..1 (M106/M107)."""
     dwell: np.ndarray | None = None
-    """Pause (G4) included in each move's duration, s; not a motion, so a speed factor
-    leaves it alone."""
+    """Pause (G4) included in each move's duration, s, taken before its motion; not a
+    motion, so a speed factor leaves it alone."""
+    line: np.ndarray | None = None
+    """0-based line of the source file each move comes from, -1 where none does (moves the
+    reader adds to join jumps, generated toolpaths)."""
 
     def __post_init__(self) -> None:
         n = len(self.vertices) - 1
@@ -90,6 +93,8 @@ class Toolpath:
             object.__setattr__(self, "fan", np.zeros(n))
         if self.dwell is None:
             object.__setattr__(self, "dwell", np.zeros(n))
+        if self.line is None:
+            object.__setattr__(self, "line", np.full(n, -1, dtype=np.int64))
 
     def at_speed(self, factor: float) -> Toolpath:
         """The same toolpath run ``factor`` times as fast: every feed rate scaled, every

@@ -389,6 +389,7 @@ def _toolpath(f: _File, mv: dict[str, np.ndarray], w: Walk, report: ReadReport) 
     )
     report.spiral, report.sequential = spiral, sequential
     _check_geometry(f, mv, layer, layer_height, spiral, report)
+    line = mv["line"].astype(np.int64)
     nozzle = _events_to_moves(w.nozzle_events, mv["line"], np.nan)
     fan = _events_to_moves(w.fan_events, mv["line"], 0.0)
     feature_names, feature = _features(f.buf, f.line_end, mv["line"])
@@ -418,6 +419,7 @@ def _toolpath(f: _File, mv: dict[str, np.ndarray], w: Walk, report: ReadReport) 
         nozzle = join(nozzle, np.nan)
         fan = join(fan, fan[jump])
         feature = join(feature, -1)
+        line = join(line, -1)
     metadata = {
         "flavor": report.flavor,
         "filament_diameter_mm": report.filament_diameter,
@@ -442,6 +444,7 @@ def _toolpath(f: _File, mv: dict[str, np.ndarray], w: Walk, report: ReadReport) 
         metadata=metadata,
         fan=fan,
         dwell=dwell,
+        line=line,
     )
 
 
