@@ -13,6 +13,7 @@ from .dataset import open_result, save  # noqa: E402
 from .errors import GcodeDemError, OutputError, ParameterError  # noqa: E402
 from .export import export  # noqa: E402
 from .gcode import GcodeError, read_gcode  # noqa: E402
+from .optimize import optimize  # noqa: E402
 from .parameters import Parameters  # noqa: E402
 from .simulation import build_model, run_model, simulate  # noqa: E402
 from .sweep import sweep  # noqa: E402
@@ -33,6 +34,7 @@ __all__ = [
     "calibrate",
     "export",
     "open_result",
+    "optimize",
     "paper_dataset",
     "read_gcode",
     "rectangle",

@@ -1,5 +1,5 @@
 """Command line: ``gcode-dem rectangle | simulate | inspect | bonds | plot | export | view |
-sweep | calibrate``.
+sweep | calibrate | optimize``.
 
 Every user error ends with one line ``gcode-dem: error: ...`` on stderr and exit
 status 2; no traceback.
@@ -22,6 +22,8 @@ from .errors import GcodeDemError
 from .parameters import Parameters
 
 EXIT_USAGE = 2
+#: ``optimize``: the file is written but some layers cannot meet the bounds.
+EXIT_UNMET = 1
 
 
 class _Parser(argparse.ArgumentParser):
@@ -148,6 +150,7 @@ def build_parser() -> argparse.ArgumentParser:
     _export_parsers(sub)
     _sweep_parser(sub)
     _calibrate_parser(sub)
+    _optimize_parser(sub)
     return parser
 
 
@@ -190,6 +193,67 @@ def _calibrate_parser(sub) -> None:  # noqa: ANN001 - argparse's subparsers acti
     )
     cal.add_argument("--max-evaluations", type=int, default=200, metavar="N", help="(200)")
     _shared_options(cal)
+
+
+def _optimize_parser(sub) -> None:  # noqa: ANN001 - argparse's subparsers action
+    opt = sub.add_parser(
+        "optimize",
+        help="rewrite a G-code file's speeds, dwells, fan and nozzle per layer for strong bonds",
+        description="Simulate the print and rewrite, layer by layer, the feed rates of its "
+        "extrusions, dwells (G4) between layers, the part fan (M106) and the nozzle "
+        "temperature (M104) so that every layer heals onto the one below (--min-healing) and "
+        "is not too hot when the next one covers it (--max-temperature-at-cover), in the "
+        "shortest print; the written file is read back and simulated to check it. Only F "
+        "words and G4/M106/M104 lines differ from the input (and a comment header).",
+    )
+    opt.add_argument("gcode", metavar="PART.gcode")
+    opt.add_argument("-o", "--output", required=True, metavar="OUT.gcode", help="rewritten file")
+    opt.add_argument(
+        "--min-healing",
+        type=float,
+        default=0.8,
+        metavar="H",
+        help="lowest 5th percentile of each layer's interlayer healing, 0..1 (0.8)",
+    )
+    opt.add_argument(
+        "--max-temperature-at-cover",
+        type=float,
+        metavar="K",
+        help="hottest a layer may be when the next one covers it, K (default: the material's "
+        "max_cover_temperature, PLA 363.15 K = 90 C)",
+    )
+    opt.add_argument(
+        "--cover-percentile",
+        type=float,
+        default=95.0,
+        metavar="P",
+        help="of each layer's elements, the percentile held to that bound (95; 100: all)",
+    )
+    opt.add_argument(
+        "--levers", default="speed,fan,nozzle,dwell", metavar="L,L", help="(speed,fan,nozzle,dwell)"
+    )
+    opt.add_argument("--min-speed", type=float, default=20.0, metavar="MM/S", help="(20)")
+    opt.add_argument("--max-speed", type=float, default=300.0, metavar="MM/S", help="(300)")
+    opt.add_argument(
+        "--layers",
+        default="2:-1",
+        metavar="FIRST:LAST",
+        help="layers to change and hold to the bounds (2:-1, all but the first; -1 the last)",
+    )
+    opt.add_argument(
+        "--features",
+        metavar="NAME,NAME",
+        help="only these features' (;TYPE: tags) feed rates are scaled (default: all)",
+    )
+    opt.add_argument("--priority", choices=("quality", "speed"), default="quality")
+    opt.add_argument("--max-time-increase", metavar="PERCENT", help="e.g. 20%% (default: no limit)")
+    opt.add_argument("--max-simulations", type=int, default=20, metavar="N", help="(20)")
+    opt.add_argument("--report", metavar="REPORT.nc", help="per-layer report for gcode-dem plot")
+    opt.add_argument(
+        "--no-check", action="store_true", help="do not re-read and simulate the written file"
+    )
+    opt.add_argument("--quiet", action="store_true", help="no progress lines")
+    _shared_options(opt)
 
 
 def _sweep_parser(sub) -> None:  # noqa: ANN001 - argparse's subparsers action
@@ -598,6 +662,10 @@ def _cmd_plot(args: argparse.Namespace) -> int:
             from .plotting import plot_calibration
 
             paths = plot_calibration(ds, Path(args.output))
+        elif kind == "optimization":
+            from .plotting import plot_optimization
+
+            paths = plot_optimization(ds, Path(args.output))
         elif args.summary:
             raise GcodeDemError(f"{args.result}: --summary is for a sweep's result")
         else:
@@ -760,6 +828,53 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_optimize(args: argparse.Namespace) -> int:
+    from .optimize import Goal, optimize, parse_fraction, parse_layers, parse_levers
+
+    output = Path(args.output)
+    if output.exists() and Path(args.gcode).exists() and output.samefile(args.gcode):
+        raise GcodeDemError(f"{output}: is the input file; write the rewritten file elsewhere")
+    for path in (output, *([Path(args.report)] if args.report else [])):
+        _check_writable(path)
+    features = tuple(f.strip() for f in args.features.split(",")) if args.features else None
+    goal = Goal(
+        min_healing=args.min_healing,
+        max_cover_temperature=args.max_temperature_at_cover,
+        cover_percentile=args.cover_percentile,
+        levers=parse_levers(args.levers),
+        min_speed=args.min_speed * 1e-3,
+        max_speed=args.max_speed * 1e-3,
+        layers=parse_layers(args.layers),
+        features=features,
+        priority=args.priority,
+        max_time_increase=parse_fraction(args.max_time_increase)
+        if args.max_time_increase
+        else None,
+        max_simulations=args.max_simulations,
+    )
+    params = _parameters(args)
+    say = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
+    result = optimize(
+        args.gcode,
+        output,
+        goal=goal,
+        params=params,
+        report=args.report,
+        verify=not args.no_check,
+        progress=say,
+    )
+    print(result.summary())
+    print(f"-> {output}" + (f", {args.report} (gcode-dem plot)" if args.report else ""))
+    if not result.met:  # (written all the same: the closest plan; scripts can tell)
+        print(
+            f"gcode-dem: {len(result.unfixed())} layer(s) cannot meet the bounds with these "
+            f"levers; {output} is the closest plan found",
+            file=sys.stderr,
+        )
+        return EXIT_UNMET
+    return 0
+
+
 def _connect(address: str):  # noqa: ANN202 - a dask.distributed Client
     try:
         from dask.distributed import Client
@@ -786,6 +901,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "view": _cmd_view,
         "sweep": _cmd_sweep,
         "calibrate": _cmd_calibrate,
+        "optimize": _cmd_optimize,
     }
     from .checkpoint import Interrupted
 

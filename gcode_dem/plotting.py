@@ -384,3 +384,64 @@ def plot_calibration(ds: xr.Dataset, directory: Path) -> list[Path]:
         fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)
     return [path]
+
+
+def plot_optimization(ds: xr.Dataset, directory: Path) -> list[Path]:
+    """``optimization.png``: per layer, before and after the optimizer, the layer time, the
+    interlayer healing's 5th percentile and the temperature at cover with their bounds,
+    and the levers it set."""
+    plt = _pyplot()
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"{directory}: cannot create directory ({exc.strerror})") from None
+    layer = ds["layer"].values
+    fig, axes = plt.subplots(4, 1, figsize=(8, 10), sharex=True, constrained_layout=True)
+    a = ds.attrs
+    rows = (
+        ("layer_time", "layer time (s)", None, 1.0, 0.0),
+        ("healing_p5", "interlayer healing p5", float(a["min_healing"]), 1.0, 0.0),
+        ("cover_temperature", "at cover (C)", float(a["max_cover_temperature"]), 1.0, -273.15),
+    )
+    for ax, (name, label, bound, scale, shift) in zip(axes, rows, strict=False):
+        for when, style in (("before", "o--"), ("after", "s-")):
+            ax.plot(layer, ds[f"{name}_{when}"].values * scale + shift, style, ms=3, label=when)
+        if bound is not None:
+            ax.axhline(bound + shift, color="k", lw=0.8, ls=":", label="bound")
+        ax.set_ylabel(label)
+        first, last = int(a["first_layer"]), int(a["last_layer"])
+        ax.axvspan(first - 0.5, last + 0.5, color="0.93", zorder=-1)
+    axes[0].legend(fontsize="small", ncols=3)
+    ax = axes[3]
+    ax.bar(layer, ds["dwell"].values, color="tab:gray", label="dwell after (s)")
+    ax.set_ylabel("dwell (s)")
+    twin = ax.twinx()
+    twin.plot(layer, ds["speed_factor"].values, "^-", ms=3, color="tab:green", label="feed factor")
+    nozzle = ds["nozzle_after"].values - ds["nozzle_before"].values
+    twin.plot(layer, nozzle / 10.0, "v-", ms=3, color="tab:red", label="nozzle +10 K")
+    twin.plot(layer, ds["fan_after"].values, "x-", ms=3, color="tab:blue", label="fan")
+    twin.set_ylabel("feed factor, fan, nozzle / 10 K")
+    lines = ax.get_legend_handles_labels()
+    more = twin.get_legend_handles_labels()
+    ax.legend(
+        lines[0] + more[0],
+        lines[1] + more[1],
+        fontsize="small",
+        ncols=4,
+        loc="lower left",
+        bbox_to_anchor=(0.0, 1.0),
+        frameon=False,
+    )
+    ax.set_xlabel("layer")
+    t0, t1 = float(a["print_time_before"]), float(a["print_time_after"])
+    fig.suptitle(
+        f"optimize {a['source']}: print {t0:.0f} s -> {t1:.0f} s, "
+        f"{int(a['simulations'])} simulations"
+        + ("" if int(a["met"]) else " (bounds NOT met everywhere)"),
+        fontsize=10,
+    )
+    path = directory / "optimization.png"
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+    return [path]

@@ -138,6 +138,12 @@ def optimize(
     elif options:
         raise GcodeDemError("give either goal= or its fields as keywords, not both")
     params = dataclasses.replace(params or Parameters(), track_bonds=True)
+    if "nozzle" in goal.levers and not params.deposition_temperature_from_file:
+        raise GcodeDemError(
+            "the nozzle lever needs the file's temperatures: deposition_temperature_from_file "
+            "is off (a deposition temperature given with --set turns it off); drop it or "
+            "leave 'nozzle' out of --levers"
+        )
     start = time.perf_counter()
     src = Source(source, params)
     first, last = goal.layer_range(src.n_layers)

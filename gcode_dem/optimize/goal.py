@@ -46,8 +46,9 @@ class Goal:
     """Slicer features (``;TYPE:`` names) whose feed rates the speed lever scales; None:
     all."""
     priority: str = param("quality", "1", Check("choice", choices=PRIORITIES))
-    """``"quality"``: change only layers that miss a bound, aiming a margin inside it;
-    ``"speed"``: the shortest print, speeding up layers that have room as well."""
+    """``"quality"``: layers within the bounds by less than a margin (0.05 of healing,
+    5 K) are moved inside it, the others left as sliced; ``"speed"``: the shortest
+    print, every layer as fast as the bounds allow (just inside them)."""
     max_time_increase: float | None = param(None, "1", up_to(100.0, False, optional=True))
     """Largest increase of the print time, as a fraction (0.2: 20 %); None: no limit."""
     max_simulations: int = param(20, "1", Check("integer", low=2.0, high=1000.0))

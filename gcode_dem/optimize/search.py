@@ -30,12 +30,17 @@ from .plan import LayerClock, Plan
 
 #: Largest move of a layer's time (in its logarithm) and nozzle per simulation.
 MAX_LOG_STEP = math.log(3.0)
+#: Largest move per simulation of a layer that meets its bounds.
+MAX_OPTIONAL_STEP = math.log(1.5)
 MAX_NOZZLE_STEP = 20.0
 #: A layer that missed a bound by less than 3 steps aims up to a step further inside it
 #: next time, at most the cap: (step, cap) in K for the cover, in healing for the healing.
 INTEGRAL = ((1.0, 5.0), (0.01, 0.05))
+#: With priority "speed": done when a simulation within the bounds shortened the print
+#: by less than this fraction of the best so far.
+CONVERGED_TIME = 0.01
 #: Simulations without getting closer to the bounds after which the search stops.
-STALE_TRIALS = 3
+STALE_TRIALS = 4
 #: Scales of a violation when none can be avoided: the closest plan weighs these equal.
 VIOLATION_K = 10.0
 VIOLATION_HEALING = 0.1
@@ -152,12 +157,17 @@ class Search:
     def _done(self) -> bool:
         m = self.trials[-1].metrics
         aim = tuple(x / 2 for x in self.goal.margins())
-        if not self.verdict(m, aim).ok:
+        if not self.verdict(m).ok:
             return False
-        if self.goal.priority == "quality":
+        if self.goal.priority == "quality" and self.verdict(m, aim).ok:
             return True
-        proposed = self._next_plan()  # (speed: done when no layer can go faster)
-        return _same(proposed, self.trials[-1].plan, tolerance=0.02)
+        # (within the bounds, not yet by the margin aimed at, or not yet as fast as can
+        # be: done when the print got no shorter, or the next plan would hardly differ)
+        times = [t.metrics.print_time for t in self.trials if self.verdict(t.metrics).ok]
+        if self.goal.priority == "speed" and len(times) >= 2:
+            if times[-1] >= (1.0 - CONVERGED_TIME) * min(times[:-1]):
+                return True
+        return _same(self._next_plan(), self.trials[-1].plan, tolerance=0.05)
 
     # ------------------------------------------------------------------ the step
     def _next_plan(self) -> Plan:
@@ -172,7 +182,9 @@ class Search:
         lg_hi = np.full(n, np.inf) if "dwell" in levers else np.log(longest / base_time)
         if "speed" not in levers:
             lg_hi = np.full(n, np.inf) if "dwell" in levers else np.zeros(n)
-        lg, fan, nozzle = np.zeros(n), plan.fan.copy(), plan.nozzle.copy()
+        lg, fan, nozzle = lg_now * 0.0, plan.fan.copy(), plan.nozzle.copy()
+        v = self.verdict(now)
+        fine = ~(v.cover | v.healing)
         dn = now.nozzle - base.nozzle
         ok = self.in_range(n)
         self.limits = {}
@@ -192,8 +204,13 @@ class Search:
                 fan=now.fan[k] if ok[k] and "fan" in levers else None,
                 dn=dn[k + 1] if nxt else 0.0,
                 dn_top=self.window[1] - base.nozzle[k + 1] if nxt and "nozzle" in levers else 0.0,
+                below=lg[k - 1] - lg_now[k - 1] if k > 0 else 0.0,
             )
             lg[k], fan_k, dn_next = d.decide()
+            # (a layer within its bounds moves in smaller steps, to be faster or nearer the
+            # file: the local model is not worth a long jump, and its neighbours feel it)
+            step = MAX_OPTIONAL_STEP if fine[k] else MAX_LOG_STEP
+            lg[k] = float(np.clip(lg[k], lg_now[k] - step, lg_now[k] + step))
             if fan_k is not None:
                 fan[k] = fan_k
             if nxt:
@@ -201,7 +218,6 @@ class Search:
                 nozzle[k + 1] = np.round(base.nozzle[k + 1] + dn_next - 273.15) + 273.15
                 if dn_next <= 0.05 or nozzle[k + 1] <= base.nozzle[k + 1]:
                     nozzle[k + 1] = np.nan
-        lg = np.clip(lg, lg_now - MAX_LOG_STEP, lg_now + MAX_LOG_STEP)
         lg = self._within_time_budget(lg, base)
         speed, dwell = self._levers_for(lg, base_time)
         return Plan(speed, dwell, fan, nozzle)
@@ -230,15 +246,19 @@ class Search:
         return np.where(lg > 0, lg * lo, lg)
 
     def _levers_for(self, lg: np.ndarray, base_time: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Feed factor and dwell per layer for layer times ``base_time * exp(lg)``."""
+        """Feed factor and dwell per layer for layer times ``base_time * exp(lg)``: faster
+        by feed rates; slower by a dwell, or by feed rates without the dwell lever (a
+        dwell delays the cover of all the layer's elements alike, its last laid and
+        hottest too, which slowing the layer alone does not)."""
         target = base_time * np.exp(lg)
         n = len(lg)
         levers = self.goal.levers
-        speed = self.clock.factor_for(target) if "speed" in levers else np.ones(n)
+        speed = np.ones(n)
         if "speed" in levers:
+            factor = self.clock.factor_for(target)
+            slower_by_feed = (lg > 0) & ("dwell" not in levers)
+            speed = np.where((lg < 0) | slower_by_feed, factor, 1.0)
             speed = np.where(np.abs(lg) < 1e-3, 1.0, speed)
-            if "dwell" in levers:  # (slower first, down to --min-speed; then a dwell)
-                speed = np.where(lg > 0, np.maximum(speed, self.clock.factor_for(target)), speed)
         reached = self.clock.time(speed)
         dwell = np.maximum(target - reached, 0.0) if "dwell" in levers else np.zeros(n)
         dwell = np.where(dwell >= 0.05, np.round(dwell, 3), 0.0)
@@ -260,6 +280,10 @@ class _Decision:
         self.cover = _Model.cover(trials, k, base, search.ambient).slope
         n = base.n_layers
         self.heal = _Model.healing(trials, k, base).slope if k + 1 < n else None
+        # (the layer below moves too, decided just before: its effect on this one)
+        self.c_now += self.cover[3] * now["below"]
+        if self.heal is not None:
+            self.h_now += self.heal[3] * now["below"]
 
     def decide(self) -> tuple[float, float | None, float]:
         """(log time factor, fan or None, nozzle offset of the layer above, K)."""
@@ -331,25 +355,25 @@ class _Decision:
         else:
             low, _ = self._window(c, h, h_t, c_t, dn)
             lg = float(np.clip(low, lo_lever, hi_lever))
-        self._explain(layer, lg, c, h, h_t, c_t, dn)
+        self._explain(layer, lg, c, h, h_t, c_t, dn, fan)
         return lg, fan, dn
 
-    def _explain(self, layer, lg, c, h, h_t, c_t, dn) -> None:  # noqa: ANN001
+    def _explain(self, layer, lg, c, h, h_t, c_t, dn, fan) -> None:  # noqa: ANN001
         levers, s = self.s.goal.levers, self.s
         lo_lever, hi_lever = self.reach
         if np.isfinite(c) and c + self.cover[0] * (lg - self.lg_now) > c_t:
             if lg >= hi_lever - 1e-9:
+                # (only without the dwell lever is a layer's time bounded above)
+                s.why(layer, "cover", "dwell lever off")
                 s.why(
                     layer,
                     "cover",
-                    "speed at --min-speed" if "speed" in levers else "no speed lever",
-                )
-                s.why(
-                    layer, "cover", "dwell lever off" if "dwell" not in levers else "dwell limited"
+                    "speed at --min-speed" if "speed" in levers else "speed lever off",
                 )
             else:
                 s.why(layer, "cover", "kept short to heal the layer above")
-            if self.fan_now is None or self.fan_now >= 0.999 or "fan" not in levers:
+            full = fan is not None or (self.fan_now is not None and self.fan_now >= 0.999)
+            if full or "fan" not in levers:
                 s.why(layer, "cover", "fan at 100 %" if "fan" in levers else "fan lever off")
         if self.heal is not None and h + self.heal[0] * (lg - self.lg_now) < h_t:
             up = layer + 1
@@ -382,26 +406,32 @@ class _Model:
         hot = max(
             float(np.nan_to_num(base.cover_temperature[k], nan=ambient + 50.0)) - ambient, 5.0
         )
-        prior = np.array([-0.5 * hot, -0.3 * hot, 0.25])
+        prior = np.array([-0.5 * hot, -0.3 * hot, 0.25, -0.25 * hot, -0.25 * hot])
         x, y = _history(trials, base, k, k, lambda m: m.cover_temperature[k])
-        return cls(_fit(x, y, prior, noise=1.0, signs=(-1, -1, 1)))
+        return cls(_fit(x, y, prior, noise=2.0, signs=(-1, -1, 1, -1, -1)))
 
     @classmethod
     def healing(cls, trials: list[Trial], k: int, base: LayerMetrics) -> _Model:
         h0 = float(np.nan_to_num(base.healing_p5[k + 1], nan=0.5))
-        prior = np.array([-0.5 * max(h0, 0.2), -0.2, 0.01])
+        h = max(h0, 0.2)
+        prior = np.array([-0.5 * h, -0.2, 0.01, -0.25 * h, -0.25 * h])
         x, y = _history(trials, base, k, k + 1, lambda m: m.healing_p5[k + 1])
         keep = y < 0.999  # (fully healed says nothing of a slope)
-        return cls(_fit(x[keep], y[keep], prior, noise=0.01, signs=(-1, -1, 1)))
+        return cls(_fit(x[keep], y[keep], prior, noise=0.02, signs=(-1, -1, 1, -1, -1)))
 
 
 def _history(trials, base, k, k_nozzle, value) -> tuple[np.ndarray, np.ndarray]:  # noqa: ANN001
+    def lg(m: LayerMetrics, j: int) -> float:
+        return math.log(m.layer_time[j] / base.layer_time[j]) if j >= 0 else 0.0
+
     x = np.array(
         [
             [
-                math.log(t.metrics.layer_time[k] / base.layer_time[k]),
+                lg(t.metrics, k),
                 t.metrics.fan[k],
                 t.metrics.nozzle[k_nozzle] - base.nozzle[k_nozzle],
+                lg(t.metrics, k - 1),
+                lg(t.metrics, k + 1) if k + 1 < base.n_layers else 0.0,
             ]
             for t in trials
         ]
@@ -417,9 +447,11 @@ def _fit(x: np.ndarray, y: np.ndarray, prior: np.ndarray, noise: float, signs) -
     if len(y) < 2:
         return prior
     dx, dy = x[:-1] - x[-1], y[:-1] - y[-1]
+    # (the latest simulations weigh most: the response is not linear far from them)
+    w = 0.5 ** np.arange(len(dy), 0, -1)[:, None] * 2.0
     scale = np.abs(prior)
-    A = dx.T @ dx / noise**2 + np.diag(1.0 / scale**2)
-    rhs = dx.T @ dy / noise**2 + prior / scale**2
+    A = (w * dx).T @ dx / noise**2 + np.diag(1.0 / scale**2)
+    rhs = (w * dx).T @ dy / noise**2 + prior / scale**2
     slope = np.linalg.solve(A, rhs)
     signs = np.asarray(signs, float)
     return np.where(slope * signs > 0.05 * scale, slope, 0.05 * scale * signs)
