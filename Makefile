@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test check bench bench-large bench-memory bench-export browser screenshots fuzz clean
+.PHONY: demo test check bench bench-large bench-optimize bench-memory bench-export browser screenshots fuzz clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -23,8 +23,13 @@ demo: $(STAMP)
 	@$(BIN)/gcode-dem bonds out/prusa_box.nc --weakest 5 --csv out/prusa_box_bonds.csv
 	@$(BIN)/gcode-dem export out/prusa_box.nc -o out/prusa_box.xdmf
 	@$(BIN)/gcode-dem view out/prusa_box.nc -o out/prusa_box.html
+	@$(BIN)/gcode-dem optimize samples/prusa_box4x10x2.4_lh0.4_abs_rect100.gcode \
+	  -o out/prusa_box_opt.gcode --min-healing 0.5 --report out/prusa_box_opt.nc --quiet \
+	  > out/prusa_box_opt.txt || [ $$? -eq 1 ]
+	@$(BIN)/gcode-dem plot out/prusa_box_opt.nc -o out/prusa_box_opt > /dev/null
 	@echo "figures: out/dataset{1,2,3}/*.png, out/prusa_box/*.png (bonds.png: bond times)"
 	@echo "ParaView: out/prusa_box.xdmf; browser: out/prusa_box.html"
+	@echo "optimized G-code: out/prusa_box_opt.gcode (report: out/prusa_box_opt.txt, out/prusa_box_opt/optimization.png)"
 
 # the HTML page's test opens it in Debian's chromium: installed here when missing (root
 # and apt-get needed; elsewhere that test is skipped with the reason, and fails under CI)
@@ -56,6 +61,11 @@ bench: $(STAMP)
 
 bench-large: $(STAMP)
 	$(BIN)/python bench/large.py
+
+# what optimizing a 50,000-element part costs, in simulations and wall time (docs/optimize.md;
+# about 40 minutes)
+bench-optimize: $(STAMP)
+	$(BIN)/python bench/optimize_bench.py
 
 # peak RSS of reading 1-10 million-line files and of a model build (about 3 minutes)
 bench-memory: $(STAMP)

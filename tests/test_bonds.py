@@ -166,3 +166,22 @@ def test_contact_coming_back_on_a_reheat_crosses_from_the_steps_start():
     out = rec.results()
     assert out["time_above"][0] == pytest.approx(1 + 20 / 30 + 6 / 8)
     assert np.isnan(out["time_to_last_below"][0])  # above at the end
+
+
+def test_cover_temperature_is_the_earlier_element_at_formation():
+    """A contact's cover temperature is its earlier element's temperature when the later
+    one is laid: the last frame before formation (1 ms frames) agrees to a fraction of a
+    kelvin, and the contact's own peak is never below it."""
+    params = gd.Parameters(output_interval_printing=1e-3, cooldown=1.0)
+    ds = gd.simulate(gd.rectangle(2, 3, 4), params)
+    first = ds.contact_first.values
+    formed = ds.contact_formed_time.values
+    cover = ds.contact_cover_temperature.values
+    times, T = ds.time.values, ds.temperature.values
+    k = np.searchsorted(times, formed, side="right") - 1
+    before = T[k, first]
+    assert np.all(np.isfinite(cover)) and np.all(np.isfinite(before))
+    # (it cools over the at most 1 ms since that frame, by a few K at most for an element
+    # laid just before)
+    assert np.all(before - cover >= -1e-9) and np.max(before - cover) < 2.0
+    assert np.all(cover < ds.attrs["deposition_temperature"])

@@ -33,6 +33,8 @@ MAX_LOG_STEP = math.log(3.0)
 #: Largest move per simulation of a layer that meets its bounds.
 MAX_OPTIONAL_STEP = math.log(1.5)
 MAX_NOZZLE_STEP = 20.0
+#: Smallest change of a nozzle temperature worth writing, K.
+MIN_NOZZLE_STEP = 1.0
 #: A layer that missed a bound by less than 3 steps aims up to a step further inside it
 #: next time, at most the cap: (step, cap) in K for the cover, in healing for the healing.
 INTEGRAL = ((1.0, 5.0), (0.01, 0.05))
@@ -216,7 +218,7 @@ class Search:
             if nxt:
                 # (whole degrees, as a slicer writes them)
                 nozzle[k + 1] = np.round(base.nozzle[k + 1] + dn_next - 273.15) + 273.15
-                if dn_next <= 0.05 or nozzle[k + 1] <= base.nozzle[k + 1]:
+                if nozzle[k + 1] < base.nozzle[k + 1] + MIN_NOZZLE_STEP:
                     nozzle[k + 1] = np.nan
         lg = self._within_time_budget(lg, base)
         speed, dwell = self._levers_for(lg, base_time)
