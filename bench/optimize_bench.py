@@ -35,7 +35,8 @@ def main() -> None:
         part = Path(tmp) / "tower_on_base.gcode"
         sizes = stacked.tower_on_base((25.0, 25.0, 5), (6.0, 6.0, 40))
         stacked.write(str(part), sizes, layer_height=0.2, width=0.45)
-        single, n = one_simulation(part, params)
+        # (the first in a process pays for its imports and caches: the unit is the faster)
+        single, n = min(one_simulation(part, params) for _ in range(2))
         print(f"part: {n} elements, {len(sizes)} layers; one simulation {single:.1f} s")
         for priority in ("quality", "speed"):
             start = time.perf_counter()

@@ -164,6 +164,16 @@ def test_temperatures_and_fan():
     assert np.all(model.deposition_temperature == 493.0) and model.params.plate_temperature == 333
 
 
+def test_other_fans_are_not_the_part_fan():
+    # (Bambu Studio: P2 the auxiliary fan, P3 the chamber's; P0/P1 or no P: the part fan)
+    text = (
+        "M104 S200\nM106 P2 S255\nM106 P3 S255\nG1 X0 Y0 Z0.2 F600\nG1 X10 E1\n"
+        "M106 P1 S127.5\nG1 X20 E2\nM107 P2\nM106 S255\nG1 X30 E3\n" + END
+    )
+    tp, _ = read(text)
+    assert np.allclose(tp.fan[tp.extruding], [0.0, 0.5, 1.0])
+
+
 def test_fan_cools_faster():
     base = "M104 S215\nG1 X0 Y0 Z0.2 F600\n" + "".join(
         f"G1 X{(k % 2) * 4} Y{k * 0.2:.1f} E{k + 1}\n" for k in range(12)

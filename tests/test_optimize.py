@@ -10,7 +10,7 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import CURA_BOX, ROOT, run_cli
+from conftest import CORPUS, CURA_BOX, ROOT, run_cli
 
 import gcode_dem as gd
 from gcode_dem.contacts import find_contacts
@@ -22,6 +22,7 @@ sys.path.insert(0, str(ROOT / "bench"))
 import stacked  # noqa: E402
 
 PLA = gd.Parameters()
+SEQUENTIAL = CORPUS / "prusa_seq_box10+cyl10_lh0.2_abs_rect20_completeobjects.gcode"
 COVER_K = PLA.max_cover_temperature
 
 
@@ -278,7 +279,9 @@ def test_bad_options_give_one_line(parts, tmp_path, args, message):
     assert list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.parametrize("case", ["missing", "not gcode", "same as input", "no directory"])
+@pytest.mark.parametrize(
+    "case", ["missing", "not gcode", "same as input", "no directory", "sequential"]
+)
 def test_bad_files_give_one_line(parts, tmp_path, case):
     src, out = parts["plate"], tmp_path / "out.gcode"
     if case == "missing":
@@ -290,6 +293,10 @@ def test_bad_files_give_one_line(parts, tmp_path, case):
         src = tmp_path / "in.gcode"
         src.write_bytes(parts["plate"].read_bytes())
         out = src
+    elif case == "sequential":  # (a box, then a cylinder: layers not in order)
+        if not SEQUENTIAL.exists():
+            pytest.skip(f"{SEQUENTIAL} not here")
+        src = SEQUENTIAL
     else:
         out = tmp_path / "no" / "out.gcode"
     before = sorted(tmp_path.iterdir())
@@ -310,3 +317,28 @@ def test_goal_checks():
         Goal(layers=(0, 3))
     assert Goal().layer_range(10) == (2, 10)
     assert Goal(layers=(-3, -1)).layer_range(10) == (8, 10)
+
+
+def test_layer_clock_times_a_layer_at_a_feed_factor(parts):
+    from gcode_dem.optimize import _clock
+    from gcode_dem.optimize.plan import Source
+
+    src = Source(parts["tower"], PLA)
+    clock = _clock(src, Goal(min_speed=0.02, max_speed=0.1))
+    n = src.n_layers
+    np.testing.assert_allclose(clock.time(np.ones(n)), clock.base, rtol=1e-12)
+    # a feed factor of 2 doubles every extrusion's speed up to 100 mm/s (40 -> 80, 60 -> 100)
+    feeds = clock.feeds(np.full(n, 2.0))
+    np.testing.assert_allclose(feeds, np.minimum(2 * clock.feed, 0.1))
+    slow = clock.feeds(np.full(n, 0.1))
+    np.testing.assert_allclose(slow, np.maximum(0.1 * clock.feed, 0.02))
+    # the factor for a time in reach gives that time; out of reach, the limit's
+    target = 0.8 * clock.base
+    np.testing.assert_allclose(clock.time(clock.factor_for(target)), target, rtol=1e-6)
+    shortest, longest = clock.reach()
+    assert np.all(clock.time(clock.factor_for(0.01 * clock.base)) <= shortest * (1 + 1e-9))
+    assert np.all(longest > clock.base) and np.all(shortest < clock.base)
+    # only this feature's moves are scaled
+    infill = _clock(src, Goal(features=("Solid infill",)))
+    names = src.toolpath.feature_names
+    assert set(src.toolpath.feature[infill.moves]) == {names.index("Solid infill")}

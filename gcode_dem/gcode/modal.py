@@ -190,8 +190,15 @@ def _bed(w: Walk, words: dict, present: dict, line: int) -> None:  # M140, M190
         w.plate_temperatures.append(words["S"])
 
 
+#: ``M106 P<n>``/``M107 P<n>`` from this index on drive other fans than the part's
+#: (Bambu and others: P2 auxiliary, P3 chamber; P0/P1 or none: the part fan).
+OTHER_FAN_INDEX = 2
+
+
 def _fan(on: bool) -> Handler:  # M106, M107
     def handle(w: Walk, words: dict, present: dict, line: int) -> None:
+        if words["P"] >= OTHER_FAN_INDEX:  # (NaN, no P: the part fan)
+            return
         if on:
             s = 255.0 if math.isnan(words["S"]) else words["S"]
             w.st.fan = min(max(s / 255.0 if s > 1.0 else s, 0.0), 1.0)

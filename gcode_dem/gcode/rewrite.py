@@ -27,14 +27,15 @@ _S_WORD = re.compile(rb"([Ss])(\s*)([-+]?(?:[0-9]+\.?[0-9]*|\.[0-9]+))")
 @dataclass(frozen=True)
 class Scan:
     """Every line's byte range, command code (:mod:`.codes`, -1 without a command),
-    ``F`` and ``S`` words as written (NaN where absent) and whether it has an X, Y, Z or
-    E word, shape (n_lines,) each."""
+    ``F``, ``S`` and ``P`` words as written (NaN where absent) and whether it has an X, Y,
+    Z or E word, shape (n_lines,) each."""
 
     start: np.ndarray
     end: np.ndarray
     code: np.ndarray
     F: np.ndarray
     S: np.ndarray
+    P: np.ndarray
     axes: np.ndarray
     newline: bytes
 
@@ -45,7 +46,9 @@ class Scan:
 
 def scan(buf: bytes, name: str = "<stream>") -> Scan:
     """The lines of ``buf`` (as the reader numbers them)."""
-    parts: dict[str, list[np.ndarray]] = {k: [] for k in ("start", "end", "code", "F", "S", "axes")}
+    parts: dict[str, list[np.ndarray]] = {
+        k: [] for k in ("start", "end", "code", "F", "S", "P", "axes")
+    }
     start = 0
     while start < len(buf):
         end = buf.rfind(b"\n", start, start + PIECE_BYTES) + 1
@@ -59,6 +62,7 @@ def scan(buf: bytes, name: str = "<stream>") -> Scan:
         parts["code"].append(lines.code)
         parts["F"].append(lines.words["F"])
         parts["S"].append(lines.words["S"])
+        parts["P"].append(lines.words["P"])
         parts["axes"].append(np.logical_or.reduce([lines.present[c] for c in "XYZE"]))
         start = end
     first = buf[: buf.find(b"\n") + 1]

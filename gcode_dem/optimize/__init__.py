@@ -245,16 +245,16 @@ class _Evaluator:
     def __call__(self, plan: Plan) -> Trial:
         start = time.perf_counter()
         buf = self.src.write(plan, self.clock, [])
-        return self._simulate(plan, buf, self.src.read(buf), start)
+        return self._simulate(plan, self.src.read(buf), start)
 
     def file(self, path: Path) -> Trial:
         from ..gcode import read_gcode
 
         start = time.perf_counter()
         toolpath = read_gcode(path, self.params)
-        return self._simulate(None, b"", toolpath, start)
+        return self._simulate(None, toolpath, start)
 
-    def _simulate(self, plan, buf, toolpath, start) -> Trial:  # noqa: ANN001
+    def _simulate(self, plan, toolpath, start) -> Trial:  # noqa: ANN001
         from ..contacts import KINDS
         from ..simulation import build_model, run_without_frames
 
@@ -275,4 +275,4 @@ class _Evaluator:
             contacts,
             self.percentile,
         )
-        return Trial(plan, metrics, buf, time.perf_counter() - start)
+        return Trial(plan, metrics, time.perf_counter() - start)

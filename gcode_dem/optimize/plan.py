@@ -16,10 +16,11 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import GcodeDemError
 from ..gcode import read_gcode
 from ..gcode import rewrite as rw
 from ..gcode.codes import code_of
-from ..gcode.modal import _ffill
+from ..gcode.modal import OTHER_FAN_INDEX, _ffill
 from ..parameters import Parameters
 from ..toolpath import Toolpath
 from .layers import Spans, layer_times, spans_of
@@ -138,7 +139,14 @@ class Source:
         self.toolpath = self.read(self.buf)
         self.lines = rw.scan(self.buf, self.name)
         self.spans = spans_of(self.toolpath)
-        self.n_layers = self.spans.n_layers
+        sp = self.spans
+        if np.any(sp.first[1:] <= sp.last[:-1]):
+            k = int(np.argmax(sp.first[1:] <= sp.last[:-1])) + 2
+            raise GcodeDemError(
+                f"{self.name}: layer {k} starts before the one below ends (objects printed "
+                "one after another?): the optimizer changes whole layers printed in order"
+            )
+        self.n_layers = sp.n_layers
         self.starts = self._layer_starts()
 
     def read(self, buf: bytes, name: str | None = None) -> Toolpath:
@@ -215,6 +223,8 @@ class Source:
             return
         L = self.lines
         ev_lines = np.flatnonzero(np.isin(L.code, codes))
+        if codes[0] == _FAN_ON:  # (other fans than the part's are left alone)
+            ev_lines = ev_lines[~(L.P[ev_lines] >= OTHER_FAN_INDEX)]
         ev_values = self._event_values(ev_lines, codes)
         ok = np.isfinite(ev_values)
         ev_lines, ev_values = ev_lines[ok], ev_values[ok]
@@ -260,7 +270,7 @@ class Source:
 
     def _s_value(self, value: float, code: int) -> float:
         if code == _FAN_ON:
-            return round(value, 2) if self._fan_fraction_style() else float(round(value * 255))
+            return round(value, 2) if self._fan_fraction_style() else round(value * 255, 2)
         return round(value - 273.15, 1)
 
     def _fan_command(self, value: float) -> str:

@@ -112,27 +112,13 @@ def to_dataset(r: Optimized) -> xr.Dataset:
                 getattr(m, name),
                 {"units": unit, "long_name": f"{long} ({when})"},
             )
-    p = r.plan
-    data["speed_factor"] = (
-        "layer",
-        p.speed,
-        {"units": "1", "long_name": "factor on the layer's extrusion feed rates"},
-    )
-    data["dwell"] = (
-        "layer",
-        p.dwell,
-        {"units": "s", "long_name": "G4 dwell inserted after the layer"},
-    )
-    data["fan_set"] = (
-        "layer",
-        p.fan,
-        {"units": "1", "long_name": "fan set for the layer (NaN: the file's)"},
-    )
-    data["nozzle_set"] = (
-        "layer",
-        p.nozzle,
-        {"units": "K", "long_name": "nozzle set for the layer (NaN: the file's)"},
-    )
+    for name, field, unit, long in (
+        ("speed_factor", "speed", "1", "factor on the layer's extrusion feed rates"),
+        ("dwell", "dwell", "s", "G4 dwell inserted after the layer"),
+        ("fan_set", "fan", "1", "fan set for the layer (NaN: the file's)"),
+        ("nozzle_set", "nozzle", "K", "nozzle set for the layer (NaN: the file's)"),
+    ):
+        data[name] = ("layer", getattr(r.plan, field), {"units": unit, "long_name": long})
     unfixed = r.unfixed()
     data["unfixed"] = (
         "layer",

@@ -1,19 +1,16 @@
 """The search: whole-print simulations, each layer's levers moved by a local model of how
-its metrics answer them.
+its metrics answer them (docs/optimize.md, "How it searches").
 
 How hot layer ``l`` is when ``l + 1`` covers it, and how well ``l + 1`` heals onto it,
-depend mostly on ``l``'s own time (from its start to the next layer's), its fan and the
-nozzle temperatures of ``l`` and ``l + 1``. So every layer has a small linear model:
-
-* cover(l) = c + a_t ln(t_l / t0_l) + a_f fan_l + a_n dT_l
-* healing(l + 1) = h + b_t ln(t_l / t0_l) + b_f fan_l + b_n dT_(l+1)
-
-whose slopes start from a prior (a physical guess scaled to the layer's own baseline)
-and are refitted (ridge regression towards the prior) to every simulation so far. After
-each simulation every layer's levers move at once to where its model meets both bounds
-(a Jacobi iteration: a layer's neighbours moved too, which the next simulation shows).
-The layer times are reached with feed rates first, then a dwell; the nozzle is raised
-where time alone cannot heal a layer without overheating the one below.
+depend mostly on ``l``'s own time (from its first extrusion to the next layer's), its fan,
+the nozzle of ``l`` (cover) or ``l + 1`` (healing), and the times of ``l - 1`` and
+``l + 1``. So every layer has two small linear models in those five quantities (times as
+``ln(t / t_sliced)``), whose slopes start from a physical prior scaled by the layer's own
+baseline and are refitted, by ridge regression towards the prior, to every simulation so
+far. After each simulation every layer's levers move at once, from the bottom up, to where
+its models meet both bounds (a Jacobi iteration: the next simulation shows what the
+neighbours' moves did): full fan first when too hot, then a longer time by a dwell; a
+shorter time of the layer below, then a hotter nozzle, when healed too little.
 """
 
 from __future__ import annotations
@@ -52,9 +49,8 @@ VIOLATION_HEALING = 0.1
 class Trial:
     """One simulated plan."""
 
-    plan: Plan
+    plan: Plan | None  # (None: the written file's check)
     metrics: LayerMetrics
-    buf: bytes
     wall: float
 
 
@@ -88,6 +84,8 @@ class Search:
     trials: list[Trial] = field(default_factory=list)
     limits: dict[tuple[int, str], list[str]] = field(default_factory=dict)
     progress: Callable[[str], None] | None = None
+    #: how much further inside each bound each layer aims (see ``_add``): (K, healing)
+    extra: tuple[np.ndarray, np.ndarray] = (np.zeros(0), np.zeros(0))
 
     def run(self, budget: int) -> Trial:
         """Simulate the baseline, then improve the plan for up to ``budget`` simulations
@@ -95,6 +93,7 @@ class Search:
         the closest)."""
         n = len(self.clock.fixed)
         self.first, self.last = self.goal.layer_range(n)
+        self.extra = (np.zeros(n), np.zeros(n))
         self._add(self.evaluate(Plan.unchanged(n)))
         best, stale = math.inf, 0
         while len(self.trials) < budget:
@@ -114,11 +113,8 @@ class Search:
         self.trials.append(trial)
         # a layer that missed a bound aims that much further inside it from now on (the
         # neighbours' moves its model does not see: integral action)
-        m, n = trial.metrics, trial.metrics.n_layers
-        if not hasattr(self, "extra"):
-            self.extra = (np.zeros(n), np.zeros(n))
-        elif trial.plan is not None:  # (only near a bound: far from it the model leads)
-            v = self.verdict(m)
+        if len(self.trials) > 1:  # (only near a bound: far from it the model leads)
+            v = self.verdict(trial.metrics)
             for extra, miss, (step, cap) in zip(
                 self.extra, (v.excess_K, v.deficit), INTEGRAL, strict=True
             ):
