@@ -435,7 +435,7 @@ def plot_optimization(ds: xr.Dataset, directory: Path) -> list[Path]:
     ax.set_xlabel("layer")
     t0, t1 = float(a["print_time_before"]), float(a["print_time_after"])
     fig.suptitle(
-        f"optimize {a['source']}: print {t0:.0f} s -> {t1:.0f} s, "
+        f"optimize {Path(str(a['source'])).name}: print {t0:.0f} s -> {t1:.0f} s, "
         f"{int(a['simulations'])} simulations"
         + ("" if int(a["met"]) else " (bounds NOT met everywhere)"),
         fontsize=10,
