@@ -30,6 +30,7 @@ def one_simulation(path: Path, params: gd.Parameters) -> tuple[float, int]:
 
 
 def main() -> None:
+    """``python bench/optimize_bench.py [quality] [speed]`` (both by default)."""
     params = gd.Parameters()
     with tempfile.TemporaryDirectory() as tmp:
         part = Path(tmp) / "tower_on_base.gcode"
@@ -38,7 +39,7 @@ def main() -> None:
         # (the first in a process pays for its imports and caches: the unit is the faster)
         single, n = min(one_simulation(part, params) for _ in range(2))
         print(f"part: {n} elements, {len(sizes)} layers; one simulation {single:.1f} s")
-        for priority in ("quality", "speed"):
+        for priority in sys.argv[1:] or ("quality", "speed"):
             start = time.perf_counter()
             r = gd.optimize(
                 part,
