@@ -61,6 +61,9 @@ class ReadReport:
     plate_temperatures: list[float] = field(default_factory=list)
     fan_commands: int = 0
     fan_max: float = 0.0
+    #: (0-based line, value) of every part-fan (0..1) and nozzle (K) setting, in file order
+    fan_events: list[tuple[int, float]] = field(default_factory=list)
+    nozzle_events: list[tuple[int, float]] = field(default_factory=list)
     extents_mm: np.ndarray | None = None
     sequential: bool = False
     spiral: bool = False
@@ -294,6 +297,7 @@ def _walk_report(w: Walk, report: ReadReport) -> None:
     report.plate_temperatures = w.plate_temperatures
     report.fan_commands = w.fan_commands
     report.fan_max = w.fan_max
+    report.fan_events, report.nozzle_events = w.fan_events, w.nozzle_events
 
 
 def _moves(f: _File, w: Walk, report: ReadReport, params: Parameters) -> dict[str, np.ndarray]:

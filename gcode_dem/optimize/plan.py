@@ -17,17 +17,16 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import GcodeDemError
-from ..gcode import read_gcode
+from ..gcode import read_gcode, read_gcode_report
 from ..gcode import rewrite as rw
 from ..gcode.codes import code_of
-from ..gcode.modal import OTHER_FAN_INDEX, _ffill
+from ..gcode.modal import _ffill
 from ..parameters import Parameters
 from ..toolpath import Toolpath
 from .layers import Spans, layer_times, spans_of
 
 MM = 1e-3
 _FAN_ON, _FAN_OFF = code_of("M106"), code_of("M107")
-_NOZZLE = (code_of("M104"), code_of("M109"))
 _MOVES = tuple(code_of(w) for w in ("G0", "G1", "G2", "G3"))
 
 
@@ -136,8 +135,18 @@ class Source:
 
         self.buf, self.name = load(path)
         self.params = params
-        self.toolpath = self.read(self.buf)
+        self.toolpath, report = read_gcode_report(
+            self._stream(self.buf), params, acceleration_time=params.timing == "acceleration"
+        )
+        # (what the reader takes each fan and nozzle command to set, by line)
+        self.events = {
+            "fan": _events(report.fan_events),
+            "nozzle": _events(report.nozzle_events),
+        }
         self.lines = rw.scan(self.buf, self.name)
+        on = self.lines.code == _FAN_ON
+        S = self.lines.S[on][np.isfinite(self.lines.S[on])]
+        self.fan_fractions = bool(len(S) and np.all(S <= 1.0) and np.any((S > 0) & (S < 1)))
         self.spans = spans_of(self.toolpath)
         sp = self.spans
         if np.any(sp.first[1:] <= sp.last[:-1]):
@@ -149,10 +158,13 @@ class Source:
         self.n_layers = sp.n_layers
         self.starts = self._layer_starts()
 
-    def read(self, buf: bytes, name: str | None = None) -> Toolpath:
+    def _stream(self, buf: bytes) -> io.BytesIO:
         stream = io.BytesIO(buf)
-        stream.name = name or self.name
-        return read_gcode(stream, self.params)
+        stream.name = self.name
+        return stream
+
+    def read(self, buf: bytes) -> Toolpath:
+        return read_gcode(self._stream(buf), self.params)
 
     # -------------------------------------------------------------- where layers start
     def _layer_starts(self) -> np.ndarray:
@@ -182,8 +194,8 @@ class Source:
         for j in range(1, self.n_layers):
             if plan.dwell[j - 1] > 0:
                 edits.insert(int(self.starts[j]), f"G4 P{round(plan.dwell[j - 1] * 1e3)}")
-        self._modal_edits(edits, plan.fan, _FAN_ON, (_FAN_ON, _FAN_OFF), self._fan_command)
-        self._modal_edits(edits, plan.nozzle, _NOZZLE[0], _NOZZLE, self._nozzle_command)
+        self._modal_edits(edits, plan.fan, "fan", self._fan_command)
+        self._modal_edits(edits, plan.nozzle, "nozzle", self._nozzle_command)
         return edits
 
     def write(self, plan: Plan, clock: LayerClock, header: list[str]) -> bytes:
@@ -215,19 +227,14 @@ class Source:
         for ln, value in zip(move_lines[needs].tolist(), wanted[needs].tolist(), strict=True):
             edits.feed[ln] = value
 
-    def _modal_edits(self, edits, wanted, insert_code, codes, command) -> None:  # noqa: ANN001
+    def _modal_edits(self, edits, wanted, kind, command) -> None:  # noqa: ANN001
         """Fan or nozzle: a command at each layer start where the setting in force must
         change (to a layer's override, or back to the file's), and the layer's own
         commands of that kind set to its override."""
         if not np.isfinite(wanted).any():
             return
         L = self.lines
-        ev_lines = np.flatnonzero(np.isin(L.code, codes))
-        if codes[0] == _FAN_ON:  # (other fans than the part's are left alone)
-            ev_lines = ev_lines[~(L.P[ev_lines] >= OTHER_FAN_INDEX)]
-        ev_values = self._event_values(ev_lines, codes)
-        ok = np.isfinite(ev_values)
-        ev_lines, ev_values = ev_lines[ok], ev_values[ok]
+        ev_lines, ev_values = self.events[kind]
         starts = self.starts
 
         def in_force(line: int) -> float:
@@ -249,35 +256,27 @@ class Source:
                         if override > 0:
                             edits.insert(ln + 1, command(override))
                     else:
-                        edits.s_value[ln] = self._s_value(override, insert_code)
+                        edits.s_value[ln] = self._s_value(override, kind)
                 before = override
 
-    def _event_values(self, lines: np.ndarray, codes: tuple) -> np.ndarray:
-        """Fan (0..1) or nozzle (K) each command line sets, as the reader reads it."""
-        S, code = self.lines.S[lines], self.lines.code[lines]
-        if codes[0] == _FAN_ON:
-            s = np.where(np.isnan(S), 255.0, S)
-            on = np.clip(np.where(s > 1.0, s / 255.0, s), 0.0, 1.0)
-            return np.where(code == _FAN_OFF, 0.0, on)
-        kelvin = S + 273.15
-        return np.where(kelvin > self.params.ambient_temperature, kelvin, np.nan)
-
-    def _fan_fraction_style(self) -> bool:
-        on = self.lines.code == _FAN_ON
-        S = self.lines.S[on]
-        S = S[np.isfinite(S)]
-        return bool(len(S)) and bool(np.all(S <= 1.0)) and bool(np.any((S > 0) & (S < 1)))
-
-    def _s_value(self, value: float, code: int) -> float:
-        if code == _FAN_ON:
-            return round(value, 2) if self._fan_fraction_style() else round(value * 255, 2)
+    def _s_value(self, value: float, kind: str) -> float:
+        if kind == "fan":
+            return round(value, 2) if self.fan_fractions else round(value * 255, 2)
         return round(value - 273.15, 1)
 
     def _fan_command(self, value: float) -> str:
-        return f"M106 S{rw.format_number(self._s_value(value, _FAN_ON), 2)}"
+        return f"M106 S{rw.format_number(self._s_value(value, 'fan'), 2)}"
 
     def _nozzle_command(self, value: float) -> str:
-        return f"M104 S{rw.format_number(self._s_value(value, _NOZZLE[0]))}"
+        return f"M104 S{rw.format_number(self._s_value(value, 'nozzle'))}"
+
+
+def _events(events: list[tuple[int, float]]) -> tuple[np.ndarray, np.ndarray]:
+    """(lines, values) of a reader's events."""
+    return (
+        np.array([e[0] for e in events], np.int64),
+        np.array([e[1] for e in events], float),
+    )
 
 
 def _close(a: float, b: float) -> bool:
