@@ -97,13 +97,13 @@ class Search:
         self._add(self.evaluate(Plan.unchanged(n)))
         best, stale = math.inf, 0
         while len(self.trials) < budget:
-            if self._done():
+            plan = self._next_plan()  # (once per simulation: _done judges it too)
+            if self._done(plan):
                 break
             score = self.verdict(self.trials[-1].metrics).score()
             best, stale = (score, 0) if score < best - 1e-3 else (best, stale + 1)
             if score > 0 and stale >= STALE_TRIALS:  # (no plan meets the bounds: the closest)
                 break
-            plan = self._next_plan()
             if _same(plan, self.trials[-1].plan):
                 break
             self._add(self.evaluate(plan))
@@ -152,7 +152,9 @@ class Search:
 
         return min(self.trials, key=key)
 
-    def _done(self) -> bool:
+    def _done(self, proposed: Plan) -> bool:
+        """Whether the latest simulation ends the search (``proposed``: the plan that
+        would follow it)."""
         m = self.trials[-1].metrics
         aim = tuple(x / 2 for x in self.goal.margins())
         if not self.verdict(m).ok:
@@ -165,7 +167,7 @@ class Search:
         if self.goal.priority == "speed" and len(times) >= 2:
             if times[-1] >= (1.0 - CONVERGED_TIME) * min(times[:-1]):
                 return True
-        return _same(self._next_plan(), self.trials[-1].plan, tolerance=0.05)
+        return _same(proposed, self.trials[-1].plan, tolerance=0.05)
 
     # ------------------------------------------------------------------ the step
     def _next_plan(self) -> Plan:
