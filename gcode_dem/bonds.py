@@ -78,16 +78,39 @@ class HealingRate:
         self.lowest = max(threshold, floor)
 
     def __call__(self, T: np.ndarray) -> np.ndarray:
+        return self.with_log(T)[1]
+
+    def with_log(self, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``ln(rate)`` (-inf below the threshold) and the rate ``1 / t_rep``, 1/s."""
         # (temperatures are above ambient, so both denominators are positive)
         # (below the threshold the rate is 0: clamped there first, WLF's pole at Tg - C2
         # cannot overflow)
-        clamped = np.maximum(T, self.lowest)
-        if self.model == "arrhenius":
-            r = np.exp(self.a - self.b / clamped)
-        else:
-            r = np.exp(self.a - self.b / (clamped + self.shift))
-        r[~(T >= self.lowest)] = 0.0  # (NaN too)
-        return r
+        u = np.maximum(T, self.lowest)
+        if self.model != "arrhenius":
+            u += self.shift
+        np.divide(-self.b, u, out=u)
+        u += self.a
+        u[~(T >= self.lowest)] = -np.inf  # (NaN too)
+        return u, np.exp(u)
+
+
+def log_mean(r0: np.ndarray, r1: np.ndarray, du: np.ndarray) -> np.ndarray:
+    """Mean over a step of a rate going from ``r0`` to ``r1 = r0 exp(du)`` exponentially.
+
+    The healing rate is exponential in the temperature to a good approximation, and the
+    temperature linear within a step: this mean is then exact where the trapezoidal rule
+    overestimates a rate that changes by a large factor within the step (a fresh
+    interface's). Where an end is below the threshold (rate 0) or ``du`` is 0: the
+    trapezoid.
+    """
+    with np.errstate(invalid="ignore", over="ignore"):
+        mean = np.expm1(du)
+        mean /= du
+        mean *= r0
+    trap = ~np.isfinite(du) | (du == 0.0)
+    if trap.any():
+        mean[trap] = 0.5 * (r0[trap] + r1[trap])
+    return mean
 
 
 def _stats(values: np.ndarray) -> dict[str, float]:

@@ -42,7 +42,7 @@ from .errors import GcodeDemError, OutputError
 
 PARTIAL_SUFFIX = ".partial"
 CHECKPOINT, FRAMES, SKELETON = "checkpoint.pkl", "frames.bin", "skeleton.nc"
-FORMAT = 1
+FORMAT = 2  # 2: the contact record keeps the log of the healing rate
 #: parameters that do not change the result, so a run may resume with other values
 NOT_FINGERPRINTED = ("checkpoint_interval", "output_complevel")
 SIGNAL_EXIT = {signal.SIGINT: 130, signal.SIGTERM: 143}

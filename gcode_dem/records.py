@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .bonds import HealingRate
+from .bonds import HealingRate, log_mean
 from .network import segment_positions
 
 if TYPE_CHECKING:
@@ -280,7 +280,7 @@ class ContactRecord:
     contacts and one sparse product for their interface temperatures.
     """
 
-    _STATE = ("peak", "time_above", "integral", "_above", "_rate_prev", "_tif")
+    _STATE = ("peak", "time_above", "integral", "_above", "_rate_prev", "_log_rate_prev", "_tif")
 
     def __init__(
         self,
@@ -311,6 +311,7 @@ class ContactRecord:
         self.integral = np.zeros(m)
         self._above = np.zeros(m, bool)
         self._rate_prev = np.zeros(m)
+        self._log_rate_prev = np.full(m, -np.inf)
         self._tif = np.full(m, np.nan)
         self._followed = np.zeros(m, bool)
         self._hot_elements = np.zeros(n, bool)
@@ -371,12 +372,14 @@ class ContactRecord:
         fa, fb, w = self.first[ids], self.second[ids], self.weight[ids]
         tif = T[fb] + w * (T[fa] - T[fb])
         above = tif >= thr
+        log_rate, rate = self.rate.with_log(tif)
         state = {
             "peak": tif,
             "time_above": self.time_above[ids],
             "integral": self.integral[ids],
             "_above": above,
-            "_rate_prev": self.rate(tif),
+            "_rate_prev": rate,
+            "_log_rate_prev": log_rate,
             "_tif": tif,
         }
         self.formed_time[ids] = time
@@ -428,7 +431,8 @@ class ContactRecord:
                 # followed all along (what they kept is from when they left)
                 fa, fb = self.first[back], self.second[back]
                 tif = before[fb] + self.weight[back] * (before[fa] - before[fb])
-                self._tif[back], self._rate_prev[back] = tif, self.rate(tif)
+                self._tif[back] = tif
+                self._log_rate_prev[back], self._rate_prev[back] = self.rate.with_log(tif)
                 self._followed[back] = True
                 if self._rows.k is None or self._dirty:
                     self._dirty = True
@@ -461,14 +465,15 @@ class ContactRecord:
             self.last_below[ids[down]] = t0 + cross[down] * dt
             self.last_below[ids[~down]] = np.nan
             self.ever_above[ids[~down]] = True
-        # healing: trapezoidal rule on the rate (exact for a constant temperature);
+        # healing: the rate's mean over the step taken as exponential (bonds.log_mean);
         # the fully healed (integral >= 1) rows come before _h0 from the next set change on
         if self._h0 < k:
             heal = slice(self._h0, k)
-            r = self.rate(t_a[heal])
-            rate_prev = a["_rate_prev"][heal]
-            a["integral"][heal] += 0.5 * dt * (rate_prev + r)
-            rate_prev[:] = r
+            log_r, r = self.rate.with_log(t_a[heal])
+            with np.errstate(invalid="ignore"):  # (-inf - -inf: below at both ends)
+                du = log_r - a["_log_rate_prev"][heal]
+            a["integral"][heal] += dt * log_mean(a["_rate_prev"][heal], r, du)
+            a["_rate_prev"][heal], a["_log_rate_prev"][heal] = r, log_r
         was[:] = now
         t_b[:] = t_a
 

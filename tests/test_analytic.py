@@ -273,3 +273,29 @@ def test_conjugate_gradients_path_matches_the_direct_solver(monkeypatch):
         iterative.temperature.values, direct.temperature.values, atol=1e-6, equal_nan=True
     )
     assert iterative.attrs["energy_balance_relative_error"] < 1e-8
+
+
+def test_jacobi_cg_solves_with_held_rows():
+    """The stepping's own conjugate gradients (kernels.jacobi_cg) against a direct solve of
+    the same system with the held rows removed; the padding is left zero."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    from gcode_dem.stepping.kernels import jacobi_cg, product_adder
+
+    K = gd.build_model(gd.rectangle(3, 6, 6)).problem.conductance_matrix
+    n = K.shape[0]
+    rng = np.random.default_rng(3)
+    coef = 2.0 * np.asarray(K.sum(axis=1)).ravel() + rng.uniform(1e-4, 1e-3, n)
+    held = np.sort(rng.choice(n, 10, replace=False))
+    free = np.setdiff1d(np.arange(n), held)
+    b = rng.uniform(0.1, 1.0, n)
+    b[held] = 0.0
+    pad = np.zeros(n + 5)  # longer than the system, as the stepping's state buffer is
+    K_pad = sp.csr_array((K.data, K.indices, K.indptr), shape=(n, n + 5))
+    x = jacobi_cg(product_adder(-0.5 * K_pad), coef, b, np.zeros(n), pad, 1e-12, held)
+    A = (sp.diags_array(coef) - 0.5 * K).tocsr()[free][:, free]
+    want = spla.spsolve(A.tocsc(), b[free])
+    assert np.allclose(x[free], want, rtol=1e-10, atol=0)
+    assert np.all(x[held] == 0.0) and not pad.any()
+    assert not jacobi_cg(product_adder(-0.5 * K_pad), coef, np.zeros(n), b, pad, 1e-12).any()

@@ -185,3 +185,56 @@ def test_cover_temperature_is_the_earlier_element_at_formation():
     # laid just before)
     assert np.all(before - cover >= -1e-9) and np.max(before - cover) < 2.0
     assert np.all(cover < ds.attrs["deposition_temperature"])
+
+
+def _healing_of_a_cooling_interface(dt: float, params) -> tuple[float, float]:
+    """A contact whose two ends follow ``T(t) = 400 + 80 exp(-t / 50 ms)`` for 0.4 s, fed to
+    the contact record in steps ``dt``: its healing integral and the exact one."""
+    from scipy.integrate import quad
+
+    from gcode_dem.bonds import HealingRate
+
+    def temp(t):
+        return 400.0 + 80.0 * np.exp(-t / 0.05)
+
+    rec = ContactRecord(np.array([0]), np.array([1]), np.array([0.5]), params, n_elements=2)
+    rec.activate(slice(0, 2), np.full(2, temp(0.0)), 0.0)
+    times = np.arange(0.0, 0.4 + dt / 2, dt)
+    for t0, t1 in zip(times[:-1], times[1:], strict=True):
+        rec.step(t0, t1 - t0, np.full(2, temp(t0)), np.full(2, temp(t1)))
+    rate = HealingRate(params, rec.threshold)
+    exact, _ = quad(lambda t: float(rate(np.array([temp(t)]))[0]), 0.0, times[-1], limit=200)
+    rec._flush()
+    return float(rec.integral[0]), exact
+
+
+def test_healing_integral_converges_at_second_order_and_beats_the_trapezoid():
+    """The rate's mean over a step is taken as exponential (bonds.log_mean): exact for a
+    rate changing by a constant factor a step, second order for a fresh interface's
+    relaxation, and at 8 ms (the records' step on the paper's parts) within 0.25 % where the
+    trapezoid on the same samples is 3.4 % off."""
+    from test_analytic import fitted_order
+
+    from gcode_dem.bonds import HealingRate, log_mean
+
+    params = gd.Parameters(reptation_time=50.0)  # slow healing: the integral stays below 1
+    steps = np.array([0.016, 0.008, 0.004, 0.002])
+    errors = []
+    for dt in steps:
+        got, exact = _healing_of_a_cooling_interface(dt, params)
+        errors.append(abs(got / exact - 1))
+    assert fitted_order(steps, errors) == pytest.approx(2.0, abs=0.3), errors
+    assert errors[1] < 3e-3
+    # the trapezoid on the 8 ms samples, for comparison
+    rate = HealingRate(params, params.bond_threshold())
+    t = np.arange(0.0, 0.4 + 0.004, 0.008)
+    r = rate(400.0 + 80.0 * np.exp(-t / 0.05))
+    trapezoid = float(np.sum(0.5 * (r[1:] + r[:-1])) * 0.008)
+    _, exact = _healing_of_a_cooling_interface(0.008, params)
+    assert abs(trapezoid / exact - 1) > 10 * errors[1]
+    # exact for an exponential rate
+    r0, du = np.array([2.0, 3.0]), np.array([1.5, -0.7])
+    assert np.allclose(log_mean(r0, r0 * np.exp(du), du), r0 * np.expm1(du) / du)
+    assert np.allclose(log_mean(r0, r0, np.zeros(2)), r0)  # constant
+    # an end below the threshold (rate 0): the trapezoid
+    assert np.allclose(log_mean(np.array([2.0]), np.array([0.0]), np.array([-np.inf])), [1.0])

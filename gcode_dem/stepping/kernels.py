@@ -28,6 +28,9 @@ TRBDF2_B = (1.0 - TRBDF2_GAMMA) ** 2 / (TRBDF2_GAMMA * (2.0 - TRBDF2_GAMMA))
 #: t0 + h): the energy an implicit element takes in is exactly these weights times them.
 TRBDF2_Q0 = TRBDF2_A * TRBDF2_GAMMA / 2
 TRBDF2_Q1 = TRBDF2_W
+#: Heun's steps per step of the records (bond and Tg crossings, healing, peaks): they
+#: interpolate within a step, so they need not see every one (docs/performance.md).
+RECORD_STRIDE = 2
 #: Relative residual of the conjugate-gradient solves.
 CG_TOLERANCE = 1e-12
 
@@ -113,8 +116,13 @@ def heun_steps(
         np.add(before, k2, out=Tv)
         sums += before
         sums += trial
-        if record is not None:
-            record.step(t_ref + offsets[i], dt, before, Tv, printing=printing)
+        if record is None:
+            continue
+        if i % RECORD_STRIDE == 0:
+            first, rec_before = i, before.copy() if RECORD_STRIDE > 1 else before
+        if (i + 1) % RECORD_STRIDE == 0 or i == m - 1:
+            span = float(offsets[i + 1] - offsets[first])
+            record.step(t_ref + offsets[first], span, rec_before, Tv, printing=printing)
     lost, gained = _heun_books(dt, m, air[:n], gv, sums, plate, t_amb)
     return lost, gained, sums
 
@@ -199,11 +207,10 @@ def _increment(
     scratch: np.ndarray,
 ) -> None:
     """``out = dt/C (K T - D T + f)`` on the deposited prefix (the length of ``out``)."""
-    out.fill(0.0)
+    out[:] = forcing
     add_k(T, out)
     np.multiply(diag, T[: len(out)], out=scratch)
     out -= scratch
-    out += forcing
     out *= dtw
 
 
@@ -238,6 +245,70 @@ def product_adder(A: sp.csr_array) -> Callable[[np.ndarray, np.ndarray], None]:
     return add
 
 
+def jacobi_cg(
+    add_half_k: Callable[[np.ndarray, np.ndarray], None],
+    coef: np.ndarray,
+    b: np.ndarray,
+    x0: np.ndarray,
+    pad: np.ndarray,
+    rtol: float,
+    held: np.ndarray | None = None,
+    maxiter: int = 10_000,
+) -> np.ndarray:
+    """Solve ``(diag(coef) - K/2) x = b`` by Jacobi-preconditioned conjugate gradients.
+
+    The iterates of :func:`scipy.sparse.linalg.cg` with the same stopping rule (``||r|| <
+    rtol ||b||``), in a third fewer passes over the vectors: ``add_half_k(v, out)`` adds
+    ``-K/2 @ v`` to ``out`` (the product of the first ``len(b)`` rows), ``pad`` is zero
+    beyond ``len(b)`` and as long as ``K`` has columns (the search direction lives in its
+    head; it is zero again on return). Rows ``held`` stay at 0: ``b`` and ``x0`` are 0
+    there and so are the directions, so their columns drop out.
+    """
+    n = len(b)
+    bnorm = float(np.sqrt(b @ b))
+    if bnorm == 0.0:
+        return np.zeros(n)
+    inv = 1.0 / coef
+    if held is not None and len(held):
+        inv[held] = 0.0
+    p = pad[:n]
+    x, q = x0.copy(), np.empty(n)
+
+    def product(v: np.ndarray) -> np.ndarray:  # q = A v, v the head of pad
+        np.multiply(coef, v, out=q)
+        add_half_k(pad, q)
+        if held is not None and len(held):
+            q[held] = 0.0
+        return q
+
+    p[:] = x
+    r = b - product(p)
+    tol = rtol * bnorm
+    z = np.empty(n)
+    rho_prev = 0.0
+    for it in range(maxiter):
+        if float(np.sqrt(r @ r)) < tol:
+            break
+        np.multiply(inv, r, out=z)
+        rho = float(r @ z)
+        if rho == 0.0:  # (exactly solved)
+            break
+        if it:
+            p *= rho / rho_prev
+            p += z
+        else:
+            p[:] = z
+        product(p)
+        alpha = rho / float(p @ q)
+        x += np.multiply(p, alpha, out=z)  # (z is free until the next iteration)
+        r -= np.multiply(q, alpha, out=q)
+        rho_prev = rho
+    else:  # pragma: no cover - the matrix is SPD and diagonally dominant
+        raise RuntimeError(f"conjugate gradients did not converge in {maxiter} iterations")
+    p.fill(0.0)
+    return x
+
+
 def cached_solver(
     cache: dict[float, Callable[[np.ndarray], np.ndarray]],
     K: sp.csr_array,
@@ -267,8 +338,8 @@ def _implicit_solver(
     """
     import scipy.sparse.linalg as spla
 
-    matrix = (sp.diags_array(capacity / h + 0.5 * diag) - 0.5 * K).tocsc()
-    if direct and matrix.shape[0] <= DIRECT_SOLVE_LIMIT:
+    if direct and K.shape[0] <= DIRECT_SOLVE_LIMIT:
+        matrix = (sp.diags_array(capacity / h + 0.5 * diag) - 0.5 * K).tocsc()
         # symmetric positive definite: a symmetric ordering, no pivoting (half the fill)
         lu = spla.splu(
             matrix,
@@ -277,16 +348,14 @@ def _implicit_solver(
             options={"SymmetricMode": True},
         )
         return lambda b, guess=None: lu.solve(b)  # noqa: ARG005 - a direct solve needs none
-    matrix = matrix.tocsr()
-    inv_diag = 1.0 / matrix.diagonal()
-    precond = spla.LinearOperator(matrix.shape, matvec=lambda v: inv_diag * v, dtype=float)
+    coef = capacity / h + 0.5 * diag
+    add_half_k = product_adder(-0.5 * sp.csr_array(K))
+    pad = np.zeros(K.shape[1])
     last: list[np.ndarray] = []
 
     def solve(b: np.ndarray, guess: np.ndarray | None = None) -> np.ndarray:
-        x0 = guess if guess is not None else last[0] if last else inv_diag * b
-        x, info = spla.cg(matrix, b, x0=x0, rtol=CG_TOLERANCE, atol=0.0, M=precond, maxiter=1000)
-        if info != 0:  # pragma: no cover - the matrix is SPD and diagonally dominant
-            raise RuntimeError(f"conjugate gradients did not converge (info={info})")
+        x0 = guess if guess is not None else last[0] if last else b / coef
+        x = jacobi_cg(add_half_k, coef, b, x0, pad, CG_TOLERANCE, maxiter=1000)
         last[:] = [x]
         return x
 

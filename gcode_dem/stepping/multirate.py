@@ -39,7 +39,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
 from ..network import segment_positions
 from ..parameters import Parameters
@@ -55,6 +54,7 @@ from .kernels import (
     ImplicitSystem,
     Operator,
     heun_steps,
+    jacobi_cg,
     product_adder,
     trbdf2_step,
 )
@@ -269,6 +269,7 @@ class _Multirate:
         self.hard_times = problem.hard_times
         self.K = problem.conductance_matrix
         self.add_k = product_adder(self.K)
+        self.add_half_k = product_adder(-0.5 * self.K)
         self.capacity = self.net.capacity
         self.inv_c = state.inv_c
         self.in_set = np.zeros(n, bool)
@@ -306,39 +307,11 @@ class _Multirate:
         Fast rows are held at 0 (their values enter the right-hand side instead).
         """
         fast_rows = np.flatnonzero(~slow)  # few: index them rather than mask everything
-        buf, prod = self.buf, np.empty(na)
 
         def solve(h: float, rhs: np.ndarray, guess: np.ndarray) -> np.ndarray:
             coef = self.capacity[:na] / h + 0.5 * self.st.diag[:na]
-            inv = 1.0 / coef
-            inv[fast_rows] = 1.0
-
-            def matvec(x: np.ndarray) -> np.ndarray:
-                x = np.ravel(x)
-                buf[:na] = x
-                buf[fast_rows] = 0.0
-                prod.fill(0.0)
-                self.add_k(buf, prod)
-                y = coef * x
-                y -= 0.5 * prod
-                y[fast_rows] = x[fast_rows]
-                return y
-
-            op = spla.LinearOperator((na, na), matvec=matvec, dtype=float)
-            pre = spla.LinearOperator((na, na), matvec=lambda v: inv * np.ravel(v), dtype=float)
-            x, info = spla.cg(
-                op,
-                np.where(slow, rhs, 0.0),
-                x0=np.where(slow, guess, 0.0),
-                rtol=SLOW_CG_TOLERANCE,
-                atol=0.0,
-                M=pre,
-                maxiter=10_000,
-            )
-            buf[:na] = 0.0
-            if info != 0:  # pragma: no cover - SPD and diagonally dominant
-                raise RuntimeError(f"conjugate gradients did not converge (info={info})")
-            return x
+            b, x0 = np.where(slow, rhs, 0.0), np.where(slow, guess, 0.0)
+            return jacobi_cg(self.add_half_k, coef, b, x0, self.buf, SLOW_CG_TOLERANCE, fast_rows)
 
         return solve
 
