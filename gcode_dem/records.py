@@ -325,6 +325,7 @@ class ContactRecord:
         self._of_element = ids[order]
         self._element_ptr = np.searchsorted(ends[order], np.arange(n + 1), side="left")
         self._rows = FollowedRows(self._STATE, pair_elements, pair_weights)
+        self._local: np.ndarray | None = None  # take's scratch (element -> position)
         self._h0 = 0  # rows from _h0 on may still be healing
         self._dirty = True
         self._activations = 0
@@ -482,10 +483,18 @@ class ContactRecord:
         """A record of the contacts between ``elements`` alone, their ends renumbered as
         positions in ``elements`` (sorted); see :meth:`put`. The followed rows stay as
         they are (no rebuild follows)."""
-        local = np.full(len(self._element_ptr), -1, np.int64)
+        if self._local is None:  # (built once, on the record that is taken from)
+            self._local = np.full(len(self._element_ptr), -1, np.int64)
+            order = np.argsort(self.first, kind="stable")
+            self._by_first = order
+            self._first_ptr = np.searchsorted(
+                self.first[order], np.arange(len(self._element_ptr)), side="left"
+            )
+        local = self._local
         local[elements] = np.arange(len(elements))
-        cand = np.unique(self._contacts_of(elements))
-        cand = cand[(local[self.first[cand]] >= 0) & (local[self.second[cand]] >= 0)]
+        # each contact once: by its first element, then kept if the second is taken too
+        cand = self._by_first[segment_positions(self._first_ptr, elements)[0]]
+        cand = np.sort(cand[local[self.second[cand]] >= 0])
         sub = ContactRecord.__new__(ContactRecord)
         sub.first, sub.second = local[self.first[cand]], local[self.second[cand]]
         sub.weight, sub.threshold, sub.rate = self.weight[cand], self.threshold, self.rate
@@ -497,6 +506,7 @@ class ContactRecord:
         sub._hot_elements = self._hot_elements[elements]
         sub._ids = cand
         sub._elements = elements
+        local[elements] = -1
         return sub
 
     def put(self, sub: ContactRecord) -> None:
