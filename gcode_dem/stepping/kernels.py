@@ -93,12 +93,22 @@ def heun_steps(
     sums = np.zeros(n)  # sum of T + T* over the steps (the energy accounts)
     f_end = np.empty(n)
 
+    # while printing the plate is at its set temperature: the forcing's constant part once
+    base = gv * plate[0] + fixed[:n] if np.all(plate == plate[0]) else None
+    poly = np.empty(n) if lin is not None and quad is not None else None
+
     def forcing(out: np.ndarray, i: int) -> None:
-        np.multiply(gv, plate[i], out=out)
-        out += fixed[:n]
-        if lin is not None and quad is not None:
+        if base is not None:
+            out[:] = base
+        else:
+            np.multiply(gv, plate[i], out=out)
+            out += fixed[:n]
+        if poly is not None:
             s = offsets[i]
-            out += (lin[:n] + quad[:n] * s) * s
+            np.multiply(quad[:n], s, out=poly)
+            np.add(poly, lin[:n], out=poly)
+            np.multiply(poly, s, out=poly)
+            out += poly
 
     forcing(f_end, 0)
     f_start = np.empty(n)
