@@ -2,8 +2,8 @@
 
 Each contact's *interface temperature* is the mean of its two elements' temperatures
 weighted by their conductances to the interface (the plain mean for equal elements). From
-the moment the later element is deposited ("formation") the stepper follows, at its full step
-resolution:
+the moment the later element is deposited ("formation") the stepper follows, at its step
+resolution (every step; every second of Heun's explicit ones):
 
 * the peak interface temperature (while the interface or one of its elements is above the
   bonding threshold; at formation it always is, the new element being at the nozzle's

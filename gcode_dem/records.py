@@ -1,7 +1,8 @@
-"""What every element and every contact goes through, at the stepper's full step resolution.
+"""What every element and every contact goes through, at the stepper's step resolution.
 
-The stepping methods call :meth:`ElementRecord.step` after every step (and the records
-never look at saved frames): time above the glass transition, the last fall below it and
+The stepping methods call :meth:`ElementRecord.step` after every step, or every second of
+Heun's (``kernels.RECORD_STRIDE``: crossings are interpolated within a step), and the
+records never look at saved frames: time above the glass transition, the last fall below it and
 reheat peaks per element; through :class:`ContactRecord`, per contact the peak interface
 temperature, the time above the bonding threshold and the reptation integral
 (:mod:`gcode_dem.bonds` has the physics of healing).
@@ -38,7 +39,7 @@ PRUNE_EVERY_PUTS = 16
 
 
 class ElementRecord:
-    """What every element goes through, kept at full step resolution (never from frames).
+    """What every element goes through, kept at step resolution (never from frames).
 
     Attributes
     ----------
@@ -258,7 +259,7 @@ _KEPT = ("formed_time", "cover_temperature", "last_below", "ever_above", "_follo
 
 
 class ContactRecord:
-    """What every contact goes through, at the stepper's full step resolution.
+    """What every contact goes through, at the stepper's step resolution.
 
     Attributes (all shape (m,), in the order of the contacts)
     ----------------------------------------------------------
