@@ -70,8 +70,11 @@ def reference(h: float = 0.005) -> dict[int, np.ndarray]:
     return out
 
 
-def two_level(H: float, coupling: str, tol: float = 1e-4) -> tuple[dict, float]:
-    """Frames every second and the mean number of passes over the top per span."""
+def two_level(
+    H: float, coupling: str, tol: float = 1e-4, secant: bool = False
+) -> tuple[dict, float]:
+    """Frames every second and the mean number of passes over the top per span (``secant``:
+    the interface value by the secant method instead of plain passes)."""
     m = round(H / H_TOP)
     T, t, na, out, passes, owed = np.zeros(N), 0.0, 0, {}, [], np.zeros(N)
     while t < END - 1e-9:
@@ -81,7 +84,7 @@ def two_level(H: float, coupling: str, tol: float = 1e-4) -> tuple[dict, float]:
             nbulk = 0  # the last spans: one level
         T0, na0 = T.copy(), na
         b0 = T0[nbulk - 1] if nbulk else 0.0
-        b_end = b0
+        b_end, last = b0, None
         for done in range(1, 61):  # noqa: B007 - the passes taken, read after the loop
             T[:], na, s_int, frames = T0, na0, 0.0, {}
             for k in range(m):
@@ -119,9 +122,14 @@ def two_level(H: float, coupling: str, tol: float = 1e-4) -> tuple[dict, float]:
                 owed[:nbulk] = 0.0
                 owed[nbulk - 1] = gave - took
                 break
-            moved, b_end = abs(xb[-1] - b_end), xb[-1]
-            if moved < tol:
+            residual = xb[-1] - b_end  # the fixed point's: the bulk's answer minus the guess
+            if abs(residual) < tol:
                 break
+            if secant and last is not None:  # the map is affine: the secant solves it
+                slope = (residual - last[1]) / (b_end - last[0])
+                last, b_end = (b_end, residual), b_end - residual / slope
+            else:
+                last, b_end = (b_end, residual), xb[-1]
         passes.append(done)
         if nbulk:
             T[:nbulk] = xb
@@ -137,17 +145,23 @@ def two_level(H: float, coupling: str, tol: float = 1e-4) -> tuple[dict, float]:
 
 def main() -> None:
     ref = reference()
-    print(f"{'coupling':<12} {'H':>5} {'worst':>9} {'passes':>7} {'sum vs ref':>10}")
-    for coupling in ("lagged", "implicit-1", "implicit-2"):
+    print(f"{'coupling':<19} {'H':>5} {'worst':>9} {'passes':>7} {'sum vs ref':>10}")
+    for coupling, secant in (
+        ("lagged", False),
+        ("implicit-1", False),
+        ("implicit-2", False),
+        ("implicit-2", True),
+    ):
         for H in (0.25, 1.0, 4.0):
-            got, passes = two_level(H, coupling)
+            got, passes = two_level(H, coupling, secant=secant)
+            label = coupling + (" + secant" if secant else "")
             keys = [k for k in sorted(set(ref) & set(got)) if k > 0]
             n_at = [int(np.searchsorted(DEP, k, side="right")) for k in keys]
             worst = max(
                 np.max(np.abs(got[k][:n] - ref[k][:n])) for k, n in zip(keys, n_at, strict=True)
             )
             energy = got[keys[-1]].sum() / ref[keys[-1]].sum() - 1
-            print(f"{coupling:<12} {H:>4.2f}s {worst:>8.3f}K {passes:>7.2f} {energy:>10.1e}")
+            print(f"{label:<19} {H:>4.2f}s {worst:>8.3f}K {passes:>7.2f} {energy:>10.1e}")
 
 
 if __name__ == "__main__":
