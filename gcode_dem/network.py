@@ -45,6 +45,19 @@ def segment_positions(indptr: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray,
     return np.arange(int(counts.sum())) - np.repeat(offsets - start, counts), counts
 
 
+def unique_sorted(values: np.ndarray) -> np.ndarray:
+    """``np.unique(values)`` by a sort: numpy 2's hashing ``np.unique`` is many times slower
+    on integer arrays of many distinct values (8.4 ms against 0.13 ms on 6,000 here), and
+    the stepping calls it at every macro step."""
+    s = np.sort(values)
+    if len(s) < 2:
+        return s
+    keep = np.empty(len(s), bool)
+    keep[0] = True
+    np.not_equal(s[1:], s[:-1], out=keep[1:])
+    return s[keep]
+
+
 @dataclass(frozen=True, eq=False)
 class Network:
     """Conductances and capacities; which of them act at a time is the stepper's business.

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .bonds import HealingRate, log_mean
-from .network import segment_positions
+from .network import segment_positions, unique_sorted
 
 if TYPE_CHECKING:
     from .parameters import Parameters
@@ -427,7 +427,7 @@ class ContactRecord:
             known[:] = hot
         if len(risen):
             back = self._contacts_of(risen)
-            back = np.unique(back[~np.isnan(self.formed_time[back]) & ~self._followed[back]])
+            back = unique_sorted(back[~np.isnan(self.formed_time[back]) & ~self._followed[back]])
             if len(back):
                 # their interface temperature of the step's start, as if they had been
                 # followed all along (what they kept is from when they left)

@@ -7,6 +7,8 @@ import io
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 import gcode_dem as gd
 from gcode_dem.dataset import MemorySink
@@ -123,3 +125,18 @@ def test_results_say_which_steps_multirate_took():
     radiating = gd.simulate(gd.rectangle(2, 3, 4), dataclasses.replace(params, radiation=True))
     assert radiating.attrs["method"] == "heun+trbdf2"
     assert "multirate_step_used" not in radiating.attrs
+
+
+@given(
+    st.one_of(
+        st.lists(st.integers(-5, 40), max_size=60).map(lambda v: np.array(v, np.int64)),
+        st.lists(st.floats(-1e3, 1e3), max_size=60).map(lambda v: np.array(v, float)),
+    )
+)
+def test_unique_sorted_is_np_unique(values):
+    """The rings' and events' de-duplication (a sort, numpy 2's hashing unique being slow)."""
+    from gcode_dem.network import unique_sorted
+
+    got = unique_sorted(values)
+    assert got.dtype == values.dtype
+    assert np.array_equal(got, np.unique(values))

@@ -40,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from ..network import segment_positions
+from ..network import segment_positions, unique_sorted
 from ..parameters import Parameters
 from ..records import ElementRecord
 from .cooldown import IMPLICIT_GROWTH
@@ -98,7 +98,7 @@ def fast_set(
     parts, frontier = [core], core
     for _ in range(rings):
         cols = _Rows(K, frontier).col
-        cols = np.unique(cols[cols < first_recent])
+        cols = unique_sorted(cols[cols < first_recent])
         cols = cols[~in_set[cols]]
         if not len(cols):
             break
@@ -166,7 +166,7 @@ class _FastSet:
         """Deposit this step's elements now (global state) and keep the local changes."""
         o, index = self.owner, self.index
         eps = EVENT_RESOLUTION
-        times = np.unique(o.dep_time[o.st.na : int(np.searchsorted(o.dep_time, t1 - eps))])
+        times = unique_sorted(o.dep_time[o.st.na : int(np.searchsorted(o.dep_time, t1 - eps))])
         for td in times:
             a, b = o.st.na, int(np.searchsorted(o.dep_time, td + eps, side="right"))
             ends = o.local[o.st.deposit(b)]
