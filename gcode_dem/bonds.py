@@ -107,7 +107,8 @@ def log_mean(r0: np.ndarray, r1: np.ndarray, du: np.ndarray) -> np.ndarray:
         mean = np.expm1(du)
         mean /= du
         mean *= r0
-    trap = ~np.isfinite(du) | (du == 0.0)
+    # (du = 0: 0/0; an end at the rate's underflow or the WLF pole: inf * 0)
+    trap = ~(np.isfinite(du) & np.isfinite(mean))
     if trap.any():
         mean[trap] = 0.5 * (r0[trap] + r1[trap])
     return mean

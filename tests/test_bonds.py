@@ -238,3 +238,5 @@ def test_healing_integral_converges_at_second_order_and_beats_the_trapezoid():
     assert np.allclose(log_mean(r0, r0, np.zeros(2)), r0)  # constant
     # an end below the threshold (rate 0): the trapezoid
     assert np.allclose(log_mean(np.array([2.0]), np.array([0.0]), np.array([-np.inf])), [1.0])
+    # an end whose rate underflowed (near WLF's pole): the trapezoid, not NaN
+    assert np.allclose(log_mean(np.array([0.0]), np.array([2.0]), np.array([1e17])), [1.0])
