@@ -58,7 +58,7 @@ class EnergyBalance:
 
 def merge_times(times: np.ndarray) -> np.ndarray:
     """Sorted unique times, those closer than :data:`EVENT_RESOLUTION` merged."""
-    times = np.sort(times)  # (equal times go with the next line's diff, as close ones do)
+    times = np.sort(times)  # (equal times are merged below, as close ones are)
     keep = np.concatenate([[True], np.diff(times) > EVENT_RESOLUTION])
     return times[keep]
 

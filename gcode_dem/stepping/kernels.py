@@ -75,7 +75,8 @@ def heun_steps(
 
     Heun's method, the explicit trapezoidal rule: ``T* = T + dt F(T, s)``, ``T1 = T + dt
     (F(T, s) + F(T*, s + dt)) / 2``, second order and conservative as a mean of fluxes.
-    ``record`` follows every step (its start at ``t_ref + s``).
+    ``record`` follows every :data:`RECORD_STRIDE` steps and the last (a step's start at
+    ``t_ref + s``).
 
     Returns
     -------
@@ -268,11 +269,12 @@ def jacobi_cg(
     """Solve ``(diag(coef) - K/2) x = b`` by Jacobi-preconditioned conjugate gradients.
 
     The iterates of :func:`scipy.sparse.linalg.cg` with the same stopping rule (``||r|| <
-    rtol ||b||``), in a third fewer passes over the vectors: ``add_half_k(v, out)`` adds
-    ``-K/2 @ v`` to ``out`` (the product of the first ``len(b)`` rows), ``pad`` is zero
-    beyond ``len(b)`` and as long as ``K`` has columns (the search direction lives in its
-    head; it is zero again on return). Rows ``held`` stay at 0: ``b`` and ``x0`` are 0
-    there and so are the directions, so their columns drop out.
+    rtol ||b||``), in about 9 passes over the vectors an iteration instead of 16.
+    ``add_half_k(v, out)`` adds ``-K/2 @ v`` to ``out`` (the product of the first
+    ``len(b)`` rows); ``pad`` is zero beyond ``len(b)`` and as long as ``K`` has columns
+    (the search direction lives in its head; it is zero again on return). Rows ``held``
+    stay at 0: ``b`` and ``x0`` are 0 there and so are the directions, so their columns
+    drop out.
     """
     n = len(b)
     bnorm = float(np.sqrt(b @ b))
