@@ -332,6 +332,14 @@ class ContactRecord:
         self._activations = 0
         self._puts = 0
 
+    def __getstate__(self) -> dict:
+        # take's index and scratch are rebuilt on first use: not carried into checkpoints
+        state = self.__dict__.copy()
+        state["_local"] = None
+        state.pop("_by_first", None)
+        state.pop("_first_ptr", None)
+        return state
+
     # ------------------------------------------------------------------ the followed set
     def _contacts_of(self, elements: np.ndarray) -> np.ndarray:
         return self._of_element[segment_positions(self._element_ptr, elements)[0]]

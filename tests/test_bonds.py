@@ -117,6 +117,13 @@ def test_contact_record_subset_round_trip():
     out = rec.results()
     assert out["time_above"][1] == pytest.approx(0.1)
     assert np.isnan(out["time_above"][2])  # 0-2 not formed: 2 was deposited in the subset
+    # as a checkpoint carries it: take's index is left out and rebuilt on the next take
+    import pickle
+
+    again = pickle.loads(pickle.dumps(rec))
+    assert again._local is None and not hasattr(again, "_by_first")
+    sub2 = again.take(np.array([1, 2]), 2)
+    assert list(sub2._ids) == list(sub._ids) == [1]
 
 
 def test_dataset_carries_contacts_and_summary(paper_results):
