@@ -94,16 +94,18 @@ class HealingRate:
         return u, np.exp(u)
 
 
-def log_mean(r0: np.ndarray, r1: np.ndarray, du: np.ndarray) -> np.ndarray:
-    """Mean over a step of a rate going from ``r0`` to ``r1 = r0 exp(du)`` exponentially.
+def log_mean(r0: np.ndarray, r1: np.ndarray, log_r0: np.ndarray, log_r1: np.ndarray) -> np.ndarray:
+    """Mean over a step of a rate going from ``r0`` to ``r1`` exponentially (their logs as
+    :meth:`HealingRate.with_log` gives them: -inf below the threshold).
 
     The healing rate is exponential in the temperature to a good approximation, and the
     temperature linear within a step: this mean is then exact where the trapezoidal rule
     overestimates a rate that changes by a large factor within the step (a fresh
-    interface's). Where an end is below the threshold (rate 0) or ``du`` is 0: the
+    interface's). Where an end is below the threshold (rate 0) or the rate is constant: the
     trapezoid.
     """
-    with np.errstate(invalid="ignore", over="ignore"):
+    with np.errstate(invalid="ignore", over="ignore"):  # (-inf - -inf: below at both ends)
+        du = log_r1 - log_r0
         mean = np.expm1(du)
         mean /= du
         mean *= r0

@@ -480,9 +480,9 @@ class ContactRecord:
         if self._h0 < k:
             heal = slice(self._h0, k)
             log_r, r = self.rate.with_log(t_a[heal])
-            with np.errstate(invalid="ignore"):  # (-inf - -inf: below at both ends)
-                du = log_r - a["_log_rate_prev"][heal]
-            a["integral"][heal] += dt * log_mean(a["_rate_prev"][heal], r, du)
+            a["integral"][heal] += dt * log_mean(
+                a["_rate_prev"][heal], r, a["_log_rate_prev"][heal], log_r
+            )
             a["_rate_prev"][heal], a["_log_rate_prev"][heal] = r, log_r
         was[:] = now
         t_b[:] = t_a

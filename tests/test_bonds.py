@@ -241,9 +241,11 @@ def test_healing_integral_converges_at_second_order_and_beats_the_trapezoid():
     assert abs(trapezoid / exact - 1) > 10 * errors[1]
     # exact for an exponential rate
     r0, du = np.array([2.0, 3.0]), np.array([1.5, -0.7])
-    assert np.allclose(log_mean(r0, r0 * np.exp(du), du), r0 * np.expm1(du) / du)
-    assert np.allclose(log_mean(r0, r0, np.zeros(2)), r0)  # constant
+    u0 = np.log(r0)
+    assert np.allclose(log_mean(r0, r0 * np.exp(du), u0, u0 + du), r0 * np.expm1(du) / du)
+    assert np.allclose(log_mean(r0, r0, u0, u0), r0)  # constant
+    two, zero, low = np.array([2.0]), np.array([0.0]), np.array([np.log(2.0)])
     # an end below the threshold (rate 0): the trapezoid
-    assert np.allclose(log_mean(np.array([2.0]), np.array([0.0]), np.array([-np.inf])), [1.0])
+    assert np.allclose(log_mean(two, zero, low, np.array([-np.inf])), [1.0])
     # an end whose rate underflowed (near WLF's pole): the trapezoid, not NaN
-    assert np.allclose(log_mean(np.array([0.0]), np.array([2.0]), np.array([1e17])), [1.0])
+    assert np.allclose(log_mean(zero, two, np.array([-1e17]), low), [1.0])

@@ -342,3 +342,19 @@ def test_layer_clock_times_a_layer_at_a_feed_factor(parts):
     infill = _clock(src, Goal(features=("Solid infill",)))
     names = src.toolpath.feature_names
     assert set(src.toolpath.feature[infill.moves]) == {names.index("Solid infill")}
+
+
+def test_fan_style_is_the_part_fans(parts, tmp_path):
+    """A file that sets its part fan as 0-1 fractions keeps that style when another fan
+    (M106 P2, Bambu's auxiliary) is set in 0-255: the optimizer's commands match the part
+    fan's."""
+    from gcode_dem.optimize.plan import Source
+
+    text = parts["tower"].read_text()
+    lines = [ln for ln in text.splitlines(keepends=True) if not ln.startswith("M106")]
+    lines.insert(1, "M106 S0.5\nM106 P2 S255\n")
+    path = tmp_path / "fractions.gcode"
+    path.write_text("".join(lines))
+    src = Source(path, PLA)
+    assert src.fan_fractions
+    assert src._fan_command(0.8) == "M106 S0.8"

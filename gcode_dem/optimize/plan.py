@@ -20,7 +20,7 @@ from ..errors import GcodeDemError
 from ..gcode import read_gcode, read_gcode_report
 from ..gcode import rewrite as rw
 from ..gcode.codes import code_of
-from ..gcode.modal import _ffill
+from ..gcode.modal import OTHER_FAN_INDEX, _ffill
 from ..parameters import Parameters
 from ..toolpath import Toolpath
 from .layers import Spans, layer_times, spans_of
@@ -144,8 +144,10 @@ class Source:
             "nozzle": _events(report.nozzle_events),
         }
         self.lines = rw.scan(self.buf, self.name)
-        on = self.lines.code == _FAN_ON
-        S = self.lines.S[on][np.isfinite(self.lines.S[on])]
+        # the file's fan style (0-255 or 0-1) from its part-fan commands
+        L = self.lines
+        on = (L.code == _FAN_ON) & ~(L.P >= OTHER_FAN_INDEX)
+        S = L.S[on][np.isfinite(L.S[on])]
         self.fan_fractions = bool(len(S) and np.all(S <= 1.0) and np.any((S > 0) & (S < 1)))
         self.spans = spans_of(self.toolpath)
         sp = self.spans

@@ -130,7 +130,7 @@ def heun_steps(
         if record is None:
             continue
         if i % RECORD_STRIDE == 0:
-            first, rec_before = i, before.copy() if RECORD_STRIDE > 1 else before
+            first, rec_before = i, before.copy()
         if (i + 1) % RECORD_STRIDE == 0 or i == m - 1:
             span = float(offsets[i + 1] - offsets[first])
             record.step(t_ref + offsets[first], span, rec_before, Tv, printing=printing)
