@@ -529,13 +529,15 @@ def result_attrs(model: Any, energy: Any, steps: int, wall: float) -> dict:
     )
     attrs["method"] = method_name(model.problem)  # (what ran: radiation needs heun+trbdf2)
     if attrs["method"] == "multirate":
-        macro, window = multirate_times(model.params, model.problem.stability_limit)
+        macro, window, rings = multirate_times(model.params, model.problem.stability_limit)
         attrs.update(
             {
                 "multirate_step_used": macro,
                 "multirate_step_used_units": "s",
                 "hot_window_used": window,
                 "hot_window_used_units": "s",
+                "ring_window_used": rings,
+                "ring_window_used_units": "s",
             }
         )
     for key, value in model.toolpath.metadata.items():

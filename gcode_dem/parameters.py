@@ -268,7 +268,13 @@ class Parameters:
     steps, s. ``None``: 100 stability limits, at most 4 s (4 s for 0.4 mm elements, 1 s at
     0.2 mm layers: a fresh element relaxes towards its neighbours in a few limits)."""
     hot_rings: int = param(3, "1", Check("integer", low=0.0, high=100.0, low_open=True))
-    """With ``method = "multirate"``: rings of contact neighbours added to the fast set (>= 1)."""
+    """With ``method = "multirate"``: rings of contact neighbours added to the fast set (>= 1),
+    around the elements deposited in the last ``ring_window`` seconds."""
+    ring_window: float | None = param(None, "s", up_to(TIMES, optional=True))
+    """With ``method = "multirate"``: the fast elements this young get ``hot_rings`` rings
+    of neighbours, s (at most ``hot_window``). ``None``: 37.5 stability limits, at most
+    1.5 s (1.5 s for 0.4 mm elements): the neighbours of an element a few seconds old
+    change slowly enough for the slow set's steps (docs/performance.md)."""
     cooldown_max_step: float = param(16.0, "s", up_to(TIMES))
     """Longest implicit step after the print, s (frames in between are interpolated)."""
     time_step: float | None = param(None, "s", up_to(TIMES, optional=True))

@@ -3,7 +3,8 @@ to what is stored. ``python tests/pinned.py`` rewrites tests/data/pinned.npz, on
 that changes the numbers on purpose and says why (pinned first before the restructuring of
 issue 9, which left them bitwise equal; re-pinned for the multirate cases when the macro step
 went from 0.5 s to 0.35 s, again for one coupling pass at 0.25 s, and for the slow solves
-first guesses from the predicted trajectory: 1e-10 K, the solver's tolerance)."""
+first guesses from the predicted trajectory: 1e-10 K, the solver's tolerance; and when the
+fast set's rings went around its elements of the last ``ring_window`` only)."""
 
 from __future__ import annotations
 

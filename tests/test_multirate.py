@@ -35,6 +35,28 @@ def test_fast_set_is_the_recent_elements_and_their_rings():
     assert set(fast) < set(two) and np.all(np.diff(two) > 0)
 
 
+def test_fast_set_rings_only_the_newest_part_of_the_window():
+    model = gd.build_model(gd.rectangle(3, 4, 10))
+    K = model.network.conductance_matrix()
+    n = model.network.n
+    in_set = np.zeros(n, bool)
+    fast = fast_set(K, 90, 110, 2, in_set, first_ringed=105)
+    assert not in_set.any()
+    assert set(range(90, 110)) <= set(fast) and np.all(np.diff(fast) > 0)
+    # graph distance from 105..109 over contacts to older elements (the window's included)
+    graph = K.copy()
+    graph.data[:] = 1.0
+    dist = np.full(n, np.inf)
+    dist[105:110] = 0
+    for hop in (1, 2):
+        reach = graph @ (dist <= hop - 1).astype(float) > 0
+        dist[reach & (np.arange(n) < 105) & np.isinf(dist)] = hop
+    want = set(range(90, 110)) | set(np.flatnonzero(dist <= 2))
+    assert set(fast) == want
+    # older window elements far from the newest bring no rings of their own
+    assert len(fast) < len(fast_set(K, 90, 110, 2, in_set))
+
+
 def test_quadratic_through_the_trbdf2_values():
     h = 0.7
     s = np.array([0.0, TRBDF2_GAMMA * h, h])

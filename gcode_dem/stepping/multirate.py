@@ -8,7 +8,8 @@ the size of the part. Method ``"multirate"`` cuts the print into macro steps of
 ``multirate_step`` seconds. In each:
 
 1. The *fast set* F (elements deposited in the last ``hot_window`` seconds or during the
-   step, plus ``hot_rings`` rings of their contact neighbours) takes Heun's steps at the
+   step, plus ``hot_rings`` rings of contact neighbours of those deposited in the last
+   ``ring_window`` seconds) takes Heun's steps at the
    explicit step, depositions at their own times, as in ``"heun+trbdf2"``. It sees the rest
    (the *slow set* S) along a predicted trajectory.
 2. S takes one TR-BDF2 step (implicit: Jacobi-preconditioned conjugate gradients over the
@@ -67,6 +68,9 @@ SLOW_CG_TOLERANCE = 1e-10
 #: part, at most the values measured on 0.4 mm elements (docs/performance.md).
 MACRO_STEP_LIMITS, MACRO_STEP_MAX = 6.0, 0.25
 HOT_WINDOW_LIMITS, HOT_WINDOW_MAX = 100.0, 4.0
+#: ``ring_window`` left at None: so many limits, at most so many seconds (the 24,500-element
+#: block's fast set 41 % smaller, within the bound: docs/performance.md).
+RING_WINDOW_LIMITS, RING_WINDOW_MAX = 37.5, 1.5
 
 
 class _Rows:
@@ -79,35 +83,45 @@ class _Rows:
         self.val = K.data[pos]
 
 
-def multirate_times(params: Parameters, stability_limit: float) -> tuple[float, float]:
-    """``multirate_step`` and ``hot_window`` in force, s (see :class:`Parameters`)."""
+def multirate_times(params: Parameters, stability_limit: float) -> tuple[float, float, float]:
+    """``multirate_step``, ``hot_window`` and ``ring_window`` in force, s (see
+    :class:`Parameters`)."""
     macro = params.multirate_step or min(MACRO_STEP_MAX, MACRO_STEP_LIMITS * stability_limit)
     window = params.hot_window or min(HOT_WINDOW_MAX, HOT_WINDOW_LIMITS * stability_limit)
-    return macro, window
+    rings = params.ring_window or min(RING_WINDOW_MAX, RING_WINDOW_LIMITS * stability_limit)
+    return macro, window, min(rings, window)
 
 
 def fast_set(
-    K: sp.csr_array, first_recent: int, n_next: int, rings: int, in_set: np.ndarray
+    K: sp.csr_array,
+    first_recent: int,
+    n_next: int,
+    rings: int,
+    in_set: np.ndarray,
+    first_ringed: int | None = None,
 ) -> np.ndarray:
-    """Elements ``first_recent .. n_next-1`` and ``rings`` rings of their older neighbours.
+    """Elements ``first_recent .. n_next-1`` and the older elements within ``rings``
+    contacts of ``first_ringed .. n_next-1`` (of all of them by default).
 
     ``in_set`` is a boolean scratch array of length n, all False; it is left so.
     """
-    core = np.arange(first_recent, n_next)
+    first_ringed = first_recent if first_ringed is None else max(first_ringed, first_recent)
+    core = np.arange(first_ringed, n_next)
     in_set[core] = True
-    parts, frontier = [core], core
+    reached, frontier = [core], core
     for _ in range(rings):
         cols = _Rows(K, frontier).col
-        cols = unique_sorted(cols[cols < first_recent])
+        cols = unique_sorted(cols[cols < first_ringed])
         cols = cols[~in_set[cols]]
         if not len(cols):
             break
         in_set[cols] = True
-        parts.append(cols)
+        reached.append(cols)
         frontier = cols
-    fast = np.sort(np.concatenate(parts))
-    in_set[fast] = False
-    return fast
+    ringed = np.concatenate(reached)
+    in_set[ringed] = False
+    # the rings pass through the window's older elements, which are fast anyway
+    return unique_sorted(np.concatenate([np.arange(first_recent, first_ringed), ringed]))
 
 
 def quadratic_through(
@@ -134,10 +148,12 @@ class _Pass:
 class _FastSet:
     """The fast set of one macro step: its elements, local matrices and depositions."""
 
-    def __init__(self, owner: _Multirate, first_recent: int, n_next: int):
+    def __init__(self, owner: _Multirate, first_recent: int, n_next: int, first_ringed: int):
         self.owner = o = owner
         na0 = o.st.na
-        self.index = index = fast_set(o.K, first_recent, n_next, o.params.hot_rings, o.in_set)
+        self.index = index = fast_set(
+            o.K, first_recent, n_next, o.params.hot_rings, o.in_set, first_ringed
+        )
         self.m = m = len(index)
         o.local[index] = np.arange(m)
         rows = _Rows(o.K, index)
@@ -263,7 +279,9 @@ class _Multirate:
         self.sink, self.record = observers.sink, observers.record
         self.dep_time, self.dep_temp = problem.deposition_time, problem.deposition_temperature
         self.dt_fine = problem.time_step
-        self.macro, self.hot_window = multirate_times(self.params, problem.stability_limit)
+        self.macro, self.hot_window, self.ring_window = multirate_times(
+            self.params, problem.stability_limit
+        )
         n = self.n = problem.n
         self.t_amb = self.params.ambient_temperature
         self.hard_times = problem.hard_times
@@ -395,7 +413,8 @@ class _Multirate:
         """
         T, na0 = self.st.T, self.st.na
         h = t1 - t0
-        fs = _FastSet(self, first_recent, n_next)
+        first_ringed = int(np.searchsorted(self.dep_time, t0 - self.ring_window, side="left"))
+        fs = _FastSet(self, first_recent, n_next, first_ringed)
         if self.observers.macro_step is not None:
             self.observers.macro_step(fs.m, na0)
         slow = np.ones(na0, bool)
