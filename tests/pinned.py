@@ -4,7 +4,9 @@ that changes the numbers on purpose and says why (pinned first before the restru
 issue 9, which left them bitwise equal; re-pinned for the multirate cases when the macro step
 went from 0.5 s to 0.35 s, again for one coupling pass at 0.25 s, and for the slow solves
 first guesses from the predicted trajectory: 1e-10 K, the solver's tolerance; and when the
-fast set's rings went around its elements of the last ``ring_window`` only)."""
+fast set's rings went around its elements of the last ``ring_window`` only; and when the
+conjugate gradients' tolerances went to 1e-8 / 1e-10 with their residual's energy put back:
+up to 6e-5 K)."""
 
 from __future__ import annotations
 

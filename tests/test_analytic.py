@@ -299,3 +299,29 @@ def test_jacobi_cg_solves_with_held_rows():
     assert np.allclose(x[free], want, rtol=1e-10, atol=0)
     assert np.all(x[held] == 0.0) and not pad.any()
     assert not jacobi_cg(product_adder(-0.5 * K_pad), coef, np.zeros(n), b, pad, 1e-12).any()
+
+
+def test_jacobi_cg_leaves_no_power_in_its_residual():
+    """Stopped early, the solve still conserves energy: its residual sums to zero (the
+    power it would create or lose), whatever the tolerance, held rows or not."""
+    import scipy.sparse as sp
+
+    from gcode_dem.stepping.kernels import jacobi_cg, product_adder
+
+    K = gd.build_model(gd.rectangle(3, 6, 6)).problem.conductance_matrix
+    n = K.shape[0]
+    rng = np.random.default_rng(5)
+    # C/h + D/2 with a little exchange with air: the K terms cancel in a row sum
+    coef = 0.5 * np.asarray(K.sum(axis=1)).ravel() + rng.uniform(1e-3, 1e-2, n)
+    for held in (None, np.sort(rng.choice(n, 10, replace=False))):
+        b = rng.uniform(0.1, 1.0, n)
+        if held is not None:
+            b[held] = 0.0
+        free = np.ones(n, bool)
+        if held is not None:
+            free[held] = False
+        A = (sp.diags_array(coef) - 0.5 * K).tocsr()
+        x = jacobi_cg(product_adder(-0.5 * K), coef, b, np.zeros(n), np.zeros(n), 1e-3, held)
+        r = (b - A @ np.where(free, x, 0.0))[free]
+        assert np.linalg.norm(r) > 1e-6 * np.linalg.norm(b)  # stopped early, truly
+        assert abs(r.sum()) < 1e-12 * np.abs(b).sum()

@@ -31,8 +31,10 @@ TRBDF2_Q1 = TRBDF2_W
 #: Heun's steps per step of the records (bond and Tg crossings, healing, peaks): they
 #: interpolate within a step, so they need not see every one (docs/performance.md).
 RECORD_STRIDE = 2
-#: Relative residual of the conjugate-gradient solves.
-CG_TOLERANCE = 1e-12
+#: Relative residual of the conjugate-gradient solves (their residual's power is put back,
+#: so the energy balance closes at any tolerance; 1e-9 moved a constant table off the
+#: untabled run by 1.05e-9 K, over what tests/test_enthalpy.py allows).
+CG_TOLERANCE = 1e-10
 
 
 @dataclass(frozen=True, eq=False)
@@ -199,7 +201,12 @@ def trbdf2_step(
     rhs = capacity / wh * (TRBDF2_A * x_mid - TRBDF2_B * T) + c_air * t_amb + gp * tp1
     if extra is not None:
         rhs += extra[1]
-    x_end = solve(2 * wh, 0.5 * rhs, x_mid + (h - g) * rate if guess is None else guess[1])
+    # a guessed trajectory's error at gamma h, now known, grown linearly to h (6 % fewer
+    # conjugate-gradient iterations of the slow set than the guess alone)
+    guess_end = (
+        x_mid + (h - g) * rate if guess is None else guess[1] + (x_mid - guess[0]) / TRBDF2_GAMMA
+    )
+    x_end = solve(2 * wh, 0.5 * rhs, guess_end)
     q0, q1 = TRBDF2_Q0, TRBDF2_Q1
     mean_t = q0 * (T + x_mid) + q1 * x_end
     air, plate_c = (c_air, gp) if weight is None else (weight * c_air, weight * gp)
@@ -317,8 +324,26 @@ def jacobi_cg(
         rho_prev = rho
     else:  # pragma: no cover - the matrix is SPD and diagonally dominant
         raise RuntimeError(f"conjugate gradients did not converge in {maxiter} iterations")
+    _put_back_residual(product, inv, r, x, p, z)
     p.fill(0.0)
     return x
+
+
+def _put_back_residual(product, inv, r, x, p, z) -> None:  # noqa: ANN001
+    """Correct ``x`` so that the residual sums to zero: the power ``sum(r)`` a solve leaves
+    is energy the step would create or lose (the conduction terms cancel in the sum), so
+    the energy balance closes whatever the tolerance. The correction ``lambda |r| / coef``
+    is positive where the residual is; ``sum(A u) = sum(u (C/h + exchange with air,
+    plate and held rows)) > 0`` for such ``u``, so ``lambda`` is bounded."""
+    s = float(r.sum())
+    if s == 0.0:
+        return
+    np.abs(r, out=z)
+    z *= inv
+    p[:] = z
+    den = float(product(p).sum())
+    if den > 0.0:
+        x += (s / den) * z
 
 
 def cached_solver(
