@@ -272,6 +272,7 @@ def jacobi_cg(
     rtol: float,
     held: np.ndarray | None = None,
     maxiter: int = 10_000,
+    column_sums: np.ndarray | None = None,
 ) -> np.ndarray:
     """Solve ``(diag(coef) - K/2) x = b`` by Jacobi-preconditioned conjugate gradients.
 
@@ -281,7 +282,9 @@ def jacobi_cg(
     ``len(b)`` rows); ``pad`` is zero beyond ``len(b)`` and as long as ``K`` has columns
     (the search direction lives in its head; it is zero again on return). Rows ``held``
     stay at 0: ``b`` and ``x0`` are 0 there and so are the directions, so their columns
-    drop out.
+    drop out. The residual's power is put back at the end (:func:`_put_back_residual`);
+    ``column_sums``, the matrix's column sums over the free rows (0 on held ones), saves
+    that a product.
     """
     n = len(b)
     bnorm = float(np.sqrt(b @ b))
@@ -324,12 +327,12 @@ def jacobi_cg(
         rho_prev = rho
     else:  # pragma: no cover - the matrix is SPD and diagonally dominant
         raise RuntimeError(f"conjugate gradients did not converge in {maxiter} iterations")
-    _put_back_residual(product, inv, r, x, p, z)
+    _put_back_residual(product, inv, r, x, p, z, column_sums)
     p.fill(0.0)
     return x
 
 
-def _put_back_residual(product, inv, r, x, p, z) -> None:  # noqa: ANN001
+def _put_back_residual(product, inv, r, x, p, z, column_sums) -> None:  # noqa: ANN001
     """Correct ``x`` so that the residual sums to zero: the power ``sum(r)`` a solve leaves
     is energy the step would create or lose (the conduction terms cancel in the sum), so
     the energy balance closes whatever the tolerance. The correction ``lambda |r| / coef``
@@ -340,8 +343,11 @@ def _put_back_residual(product, inv, r, x, p, z) -> None:  # noqa: ANN001
         return
     np.abs(r, out=z)
     z *= inv
-    p[:] = z
-    den = float(product(p).sum())
+    if column_sums is None:
+        p[:] = z
+        den = float(product(p).sum())
+    else:
+        den = float(z @ column_sums)
     if den > 0.0:
         x += (s / den) * z
 
@@ -388,11 +394,17 @@ def _implicit_solver(
     coef = capacity / h + 0.5 * diag
     add_half_k = product_adder(-0.5 * sp.csr_array(K))
     pad = np.zeros(K.shape[1])
+    column_sums = coef.copy()
+    pad[: len(coef)] = 1.0
+    add_half_k(pad, column_sums)  # (symmetric: the row sums)
+    pad.fill(0.0)
     last: list[np.ndarray] = []
 
     def solve(b: np.ndarray, guess: np.ndarray | None = None) -> np.ndarray:
         x0 = guess if guess is not None else last[0] if last else b / coef
-        x = jacobi_cg(add_half_k, coef, b, x0, pad, CG_TOLERANCE, maxiter=1000)
+        x = jacobi_cg(
+            add_half_k, coef, b, x0, pad, CG_TOLERANCE, maxiter=1000, column_sums=column_sums
+        )
         last[:] = [x]
         return x
 

@@ -253,22 +253,27 @@ class _FastSet:
         return _Pass(tf, integral, w2, steps, frames)
 
     def slow_view(self, run: _Pass, h: float, na0: int) -> tuple[np.ndarray, np.ndarray]:
-        """Values of the fast set for the slow set's two TR-BDF2 stages (length ``na0``).
-
-        Their TR-BDF2 quadrature is the exact integral of the fast temperatures over each
-        stage: node values would over-weight a fast transient at t0, and the exchange
-        would overshoot (it did, by tens of kelvin, at 0.5 s steps).
+        """What the slow set's two TR-BDF2 stages receive from the fast set, W (length
+        ``na0``): the conductances of the fast-slow contacts times fast values whose
+        TR-BDF2 quadrature is the exact integral of the fast temperatures over each stage
+        (node values would over-weight a fast transient at t0, and the exchange would
+        overshoot: it did, by tens of kelvin, at 0.5 s steps).
         """
         g = TRBDF2_GAMMA * h
         mean1, mean2 = run.integral[0] / g, run.integral[1] / (h - g)
         mix = 1.0 - TRBDF2_GAMMA - TRBDF2_W  # TRBDF2_A gamma = gamma + mix
         stage1 = (TRBDF2_GAMMA * mean1 + mix * mean2) / (TRBDF2_GAMMA + mix)
-        old = self.index[: self.n_old]
-        fast_mid, fast_end = np.zeros(na0), np.zeros(na0)
+        k = self.n_old  # (those deposited in the step are at least a ring from any slow one)
         # with the value at t0, a trapezoid of mean `stage1`
-        fast_mid[old] = 2.0 * stage1[: self.n_old] - self.start["T"][: self.n_old]
-        fast_end[old] = mean2[: self.n_old]
-        return fast_mid, fast_end
+        fast_mid = np.zeros(self.m)
+        fast_mid[:k] = 2.0 * stage1[:k] - self.start["T"][:k]
+        fast_end = np.zeros(self.m)
+        fast_end[:k] = mean2[:k]
+        row, col, val = self.fs_row, self.fs_col, self.fs_val
+        return (
+            np.bincount(col, val * fast_mid[row], minlength=na0),
+            np.bincount(col, val * fast_end[row], minlength=na0),
+        )
 
 
 class _Multirate:
@@ -326,11 +331,17 @@ class _Multirate:
         Fast rows are held at 0 (their values enter the right-hand side instead).
         """
         fast_rows = np.flatnonzero(~slow)  # few: index them rather than mask everything
+        # -K/2 summed over the free rows (symmetric: a product with their indicator), the
+        # part of the matrix's column sums that does not change with the step
+        k_sums = self.k_product(na, np.ones(na), slow) * -0.5
 
         def solve(h: float, rhs: np.ndarray, guess: np.ndarray) -> np.ndarray:
             coef = self.capacity[:na] / h + 0.5 * self.st.diag[:na]
             b, x0 = np.where(slow, rhs, 0.0), np.where(slow, guess, 0.0)
-            return jacobi_cg(self.add_half_k, coef, b, x0, self.buf, SLOW_CG_TOLERANCE, fast_rows)
+            sums = np.where(slow, coef + k_sums, 0.0)
+            return jacobi_cg(
+                self.add_half_k, coef, b, x0, self.buf, SLOW_CG_TOLERANCE, fast_rows, 10_000, sums
+            )
 
         return solve
 
@@ -341,19 +352,17 @@ class _Multirate:
         slow: np.ndarray,
         solve: Callable,
         flux0: np.ndarray,
-        fast: tuple[np.ndarray, np.ndarray] | None = None,
+        extra: tuple[np.ndarray, np.ndarray] | None = None,
         guess: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """One TR-BDF2 step of the slow rows of the first ``na = len(slow)`` elements.
 
-        The fast rows (``~slow``) take the temperatures ``fast`` at ``t0 + gamma h`` and
-        ``t0 + h``. Returns the temperatures at those two times (fast rows meaningless)
-        and books the slow rows' exchange with air and plate.
+        The fast rows (``~slow``) are held; ``extra`` is what the slow rows receive from
+        them in the two stages (:meth:`_FastSet.slow_view`). Returns the temperatures at
+        ``t0 + gamma h`` and ``t0 + h`` (fast rows meaningless) and books the slow rows'
+        exchange with air and plate.
         """
         g, na = TRBDF2_GAMMA * h, len(slow)
-        extra = None
-        if fast is not None:
-            extra = (self.k_product(na, fast[0], ~slow), self.k_product(na, fast[1], ~slow))
         system = ImplicitSystem(
             self.capacity[:na],
             self.st.air(na),
