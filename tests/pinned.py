@@ -6,7 +6,7 @@ went from 0.5 s to 0.35 s, again for one coupling pass at 0.25 s, and for the sl
 first guesses from the predicted trajectory: 1e-10 K, the solver's tolerance; and when the
 fast set's rings went around its elements of the last ``ring_window`` only; and when the
 conjugate gradients' tolerances went to 1e-8 / 1e-10 with their residual's energy put back:
-up to 6e-5 K)."""
+up to 6e-5 K; and when the cooldown's records went to 4 pieces a step)."""
 
 from __future__ import annotations
 

@@ -25,8 +25,9 @@ COOLDOWN_STEP_FRACTION = 0.2
 #: Longest step while anything is above Tg, s: a slow crossing (0.6 K/s near the plate
 #: temperature) moves by 0.1 s per 0.06 K, so crossings need shorter steps than temperatures.
 TRACKING_MAX_STEP = 1.0
-#: The element record follows each step's cubic in this many pieces.
-RECORD_PIECES = 8
+#: The records follow each step's cubic in this many pieces (8 and 4 put the bond times
+#: within 1 ms of each other on the accuracy cases, 2 within 3 ms: docs/performance.md).
+RECORD_PIECES = 4
 #: Each step of the ladder is this many times the last, up to the longest allowed.
 IMPLICIT_GROWTH = 2.0
 #: With a cp table, capacities are refreshed (and the systems refactorised) once an
