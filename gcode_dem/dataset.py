@@ -82,7 +82,10 @@ class NetCDFSink:
     Frames are buffered a chunk row at a time (at most ~32 MB, whatever the run's length),
     so memory does not grow with the number of frames; the time dimension is unlimited,
     temperatures are chunked along time and element (8192 elements) and zlib-compressed.
-    The file lives under a temporary name until :meth:`finish` renames it; :meth:`abort`
+    A full chunk row is compressed and written by a thread of its own while the stepping
+    fills the other buffer (netCDF4 releases the GIL in the C library: the second core
+    does it; one write at a time, and only that thread touches the file meanwhile). The
+    file lives under a temporary name until :meth:`finish` renames it; :meth:`abort`
     removes it.
     """
 
@@ -149,32 +152,63 @@ class NetCDFSink:
         self._plate = nc.createVariable("plate_temperature", "f8", ("time",), chunksizes=(1024,))
         self._plate.setncatts(PLATE_ATTRS)
         self._buffer = np.empty((self._rows, n), dtype)
+        self._spare: np.ndarray | None = None  # the other buffer, once a write is in flight
         self._times: list[float] = []
         self._plates: list[float] = []
         self._written = 0
+        self._writer: Any = None  # a one-thread executor, started on the first full row
+        self._pending: Any = None  # the write in flight (a Future)
 
     def write(self, time: float, temperature: np.ndarray, plate_temperature: float) -> None:
         self._buffer[len(self._times)] = temperature
         self._times.append(time)
         self._plates.append(plate_temperature)
         if len(self._times) == self._rows:
-            self._flush()
+            self._flush(background=True)
 
-    def _flush(self) -> None:
+    def _flush(self, background: bool = False) -> None:
+        """Write the buffered frames: in the writer thread (the buffers swapped) or here."""
+        self._wait()
         k = len(self._times)
         if not k:
             return
-        lo, hi = self._written, self._written + k
+        job = (self._buffer, k, self._written, np.asarray(self._times), np.asarray(self._plates))
+        self._written += k
+        self._times.clear()
+        self._plates.clear()
+        if not background:
+            self._write_rows(*job)
+            return
+        if self._writer is None:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._writer = ThreadPoolExecutor(1, thread_name_prefix="gcode-dem-frames")
+        self._pending = self._writer.submit(self._write_rows, *job)
+        if self._spare is None:
+            self._spare = np.empty_like(self._buffer)
+        self._buffer, self._spare = self._spare, self._buffer
+
+    def _write_rows(
+        self, buffer: np.ndarray, k: int, lo: int, times: np.ndarray, plates: np.ndarray
+    ) -> None:
         try:
-            self._temp[lo:hi, :] = self._buffer[:k]
-            self._nc.variables["time"][lo:hi] = np.asarray(self._times)
-            self._plate[lo:hi] = np.asarray(self._plates)
+            self._temp[lo : lo + k, :] = buffer[:k]
+            self._nc.variables["time"][lo : lo + k] = times
+            self._plate[lo : lo + k] = plates
             self._nc.sync()
         except RuntimeError as exc:  # netCDF4's HDF errors: a full disk, a removed file
             raise OutputError(f"{self.path}: cannot write ({exc})") from None
-        self._written = hi
-        self._times.clear()
-        self._plates.clear()
+
+    def _wait(self) -> None:
+        """Let the write in flight end; its error, if any, is raised here."""
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            pending.result()
+
+    def _stop_writer(self) -> None:
+        if self._writer is not None:
+            self._writer.shutdown(wait=True)
+            self._writer = None
 
     def finish(
         self, element_vars: Fields, attrs: dict[str, Any], contact_vars: Fields | None = None
@@ -183,6 +217,7 @@ class NetCDFSink:
         place."""
         try:
             self._flush()
+            self._stop_writer()
             for name, (values, units, long_name) in element_vars.items():
                 values = np.asarray(values)
                 if values.dtype.kind == "f":
@@ -223,6 +258,10 @@ class NetCDFSink:
         """Close and remove the temporary file."""
         import contextlib
 
+        with contextlib.suppress(BaseException):
+            self._wait()  # (no other thread may touch the file when it closes)
+        with contextlib.suppress(BaseException):
+            self._stop_writer()
         with contextlib.suppress(Exception):
             self._nc.close()
         err = exc or RuntimeError("aborted")

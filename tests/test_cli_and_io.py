@@ -268,19 +268,43 @@ def test_streamed_memory_does_not_grow_with_frames(tmp_path):
     n = 2000
     coords = {"x": (np.zeros(n), "m", "x")}
     sink = NetCDFSink(tmp_path / "s.nc", coords, float32=True)
-    held = sink._buffer.nbytes
+    one = sink._buffer.nbytes
     rng = np.random.default_rng(0)
-    last = None
+    kept = {}
     for k in range(20_000):  # 160 MB of float32 frames
-        last = rng.random(n)
-        sink.write(float(k), last, 300.0)
-        assert sink._buffer.nbytes == held and len(sink._times) <= sink._rows
-    assert held <= NetCDFSink.CHUNK_BYTES
+        frame = rng.random(n)
+        if k % 997 == 0 or k == 19_999:
+            kept[k] = frame.astype(np.float32)
+        sink.write(float(k), frame, 300.0)
+        spare = 0 if sink._spare is None else sink._spare.nbytes
+        assert sink._buffer.nbytes == one and spare in (0, one)  # two buffers at most
+        assert len(sink._times) <= sink._rows
+    assert one <= NetCDFSink.CHUNK_BYTES
     sink.finish({}, {"title": "t"})
     with gd.open_result(tmp_path / "s.nc") as ds:
         assert ds.sizes["time"] == 20_000
-        assert np.allclose(ds.temperature.values[-1], last.astype(np.float32))
-        assert ds.time.values[-1] == 19_999.0
+        assert np.array_equal(ds.time.values, np.arange(20_000.0))
+        for k, frame in kept.items():  # each frame where it belongs (buffers swapped)
+            assert np.array_equal(ds.temperature.values[k], frame)
+
+
+def test_a_frame_write_failing_in_the_writer_thread_is_an_error_and_leaves_no_file(tmp_path):
+    """The chunk rows are written by a thread: its failure (a full disk) surfaces as the
+    same OutputError, at the next write or at the end, and nothing is left behind."""
+    from gcode_dem.dataset import NetCDFSink
+
+    class Full:  # what netCDF4 raises when HDF5 cannot write
+        def __setitem__(self, key, value):
+            raise RuntimeError("NetCDF: HDF error")
+
+    n = 50
+    sink = NetCDFSink(tmp_path / "s.nc", {"x": (np.zeros(n), "m", "x")})
+    sink._temp = Full()
+    with pytest.raises(gd.OutputError, match="s.nc: cannot write"):
+        for k in range(3 * sink._rows):
+            sink.write(float(k), np.zeros(n), 300.0)
+    sink.abort()
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_open_result_is_lazy(tmp_path):

@@ -119,6 +119,15 @@ class Run:
     def run(self) -> tuple[EnergyBalance, int]:
         """Step to ``schedule.end``; returns the energy balance (tracked with the very
         fluxes of each step, so it closes to round-off) and the number of steps taken."""
+        from threadpoolctl import threadpool_limits
+
+        # BLAS on one thread: its dot products over the slow set (> 10,000 elements) went to
+        # both cores and the idle thread spun, a third of the CPU time for nothing, and the
+        # frames' writer thread needs that core (docs/performance.md)
+        with threadpool_limits(limits=1, user_api="blas"):
+            return self._run()
+
+    def _run(self) -> tuple[EnergyBalance, int]:
         if self.cooldown is None:
             handover = self.stepper.run()
             if handover is not None:
