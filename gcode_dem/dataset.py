@@ -19,6 +19,7 @@ Public contract (later versions add to it, never rename):
 
 from __future__ import annotations
 
+import threading
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -75,6 +76,11 @@ ELEMENT_ATTRS = {"units": "1", "long_name": "element index in deposition order"}
 
 Fields = dict[str, tuple[np.ndarray, str, str]]  # name -> (values (n,), units, long_name)
 
+#: HDF5 is not thread-safe, even across files, and netCDF4 releases the GIL in it: every
+#: netCDF4 call of the sinks holds this lock (a frames' writer thread and a checkpoint's
+#: skeleton file crashed the process without it).
+HDF5_LOCK = threading.RLock()
+
 
 class NetCDFSink:
     """Writes frames to a NetCDF file as they come (see :class:`gcode_dem.stepping.FrameSink`).
@@ -84,7 +90,7 @@ class NetCDFSink:
     temperatures are chunked along time and element (8192 elements) and zlib-compressed.
     A full chunk row is compressed and written by a thread of its own while the stepping
     fills the other buffer (netCDF4 releases the GIL in the C library: the second core
-    does it; one write at a time, and only that thread touches the file meanwhile). The
+    does it; one write at a time, every netCDF4 call of the sinks under :data:`HDF5_LOCK`). The
     file lives under a temporary name until :meth:`finish` renames it; :meth:`abort`
     removes it.
     """
@@ -100,8 +106,6 @@ class NetCDFSink:
         float32: bool = False,
         complevel: int = 4,
     ) -> None:
-        import netCDF4
-
         self.path = Path(path)
         if self.path.is_dir():
             raise OutputError(f"{self.path}: is a directory")
@@ -113,6 +117,20 @@ class NetCDFSink:
         self.rows = self._rows = max(
             1, min(256, self.CHUNK_BYTES // max(1, n * np.dtype(dtype).itemsize))
         )  # frames per chunk
+        with HDF5_LOCK:
+            self._create(n, element_coords, complevel)
+        self._buffer = np.empty((self._rows, n), dtype)
+        self._spare: np.ndarray | None = None  # the other buffer, once a write is in flight
+        self._times: list[float] = []
+        self._plates: list[float] = []
+        self._written = 0
+        self._writer: Any = None  # a one-thread executor, started on the first full row
+        self._pending: Any = None  # the write in flight (a Future)
+
+    def _create(self, n: int, element_coords: Fields, complevel: int) -> None:
+        import netCDF4
+
+        dtype = self._dtype
         try:
             nc = netCDF4.Dataset(self._tmp, "w", format="NETCDF4")
         except OSError as exc:
@@ -151,13 +169,6 @@ class NetCDFSink:
         self._temp.setncatts({**TEMPERATURE_ATTRS, "coordinates": self._coordinates})
         self._plate = nc.createVariable("plate_temperature", "f8", ("time",), chunksizes=(1024,))
         self._plate.setncatts(PLATE_ATTRS)
-        self._buffer = np.empty((self._rows, n), dtype)
-        self._spare: np.ndarray | None = None  # the other buffer, once a write is in flight
-        self._times: list[float] = []
-        self._plates: list[float] = []
-        self._written = 0
-        self._writer: Any = None  # a one-thread executor, started on the first full row
-        self._pending: Any = None  # the write in flight (a Future)
 
     def write(self, time: float, temperature: np.ndarray, plate_temperature: float) -> None:
         self._buffer[len(self._times)] = temperature
@@ -192,10 +203,11 @@ class NetCDFSink:
         self, buffer: np.ndarray, k: int, lo: int, times: np.ndarray, plates: np.ndarray
     ) -> None:
         try:
-            self._temp[lo : lo + k, :] = buffer[:k]
-            self._nc.variables["time"][lo : lo + k] = times
-            self._plate[lo : lo + k] = plates
-            self._nc.sync()
+            with HDF5_LOCK:
+                self._temp[lo : lo + k, :] = buffer[:k]
+                self._nc.variables["time"][lo : lo + k] = times
+                self._plate[lo : lo + k] = plates
+                self._nc.sync()
         except RuntimeError as exc:  # netCDF4's HDF errors: a full disk, a removed file
             raise OutputError(f"{self.path}: cannot write ({exc})") from None
 
@@ -218,41 +230,43 @@ class NetCDFSink:
         try:
             self._flush()
             self._stop_writer()
-            for name, (values, units, long_name) in element_vars.items():
-                values = np.asarray(values)
-                if values.dtype.kind == "f":
-                    var = self._nc.createVariable(name, "f8", ("element",), fill_value=np.nan)
-                else:
-                    var = self._nc.createVariable(name, values.dtype, ("element",))
-                var[:] = values
-                var.setncatts(
-                    {"units": units, "long_name": long_name, "coordinates": self._coordinates}
-                )
-            if contact_vars:
-                m = len(next(iter(contact_vars.values()))[0])
-                self._nc.createDimension("contact", m)
-                kw = {"zlib": True, "complevel": 4, "shuffle": True} if m else {}
-                for name, (values, units, long_name) in contact_vars.items():
-                    values = np.asarray(values)
-                    if values.dtype == object or values.dtype.kind == "U":
-                        var = self._nc.createVariable(name, str, ("contact",))
-                        var[:] = values.astype(object)
-                    elif values.dtype.kind == "f":
-                        var = self._nc.createVariable(
-                            name, "f8", ("contact",), fill_value=np.nan, **kw
-                        )
-                        var[:] = values
-                    else:
-                        var = self._nc.createVariable(name, values.dtype, ("contact",), **kw)
-                        var[:] = values
-                    var.setncatts({"units": units, "long_name": long_name})
-            self._nc.setncatts(attrs)
-            self._nc.close()
+            with HDF5_LOCK:
+                self._write_results(element_vars, contact_vars)
+                self._nc.setncatts(attrs)
+                self._nc.close()
         except BaseException as exc:
             self.abort(exc)
             raise
         self._atomic.__exit__(None, None, None)
         return self.path
+
+    def _write_results(self, element_vars: Fields, contact_vars: Fields | None) -> None:
+        for name, (values, units, long_name) in element_vars.items():
+            values = np.asarray(values)
+            if values.dtype.kind == "f":
+                var = self._nc.createVariable(name, "f8", ("element",), fill_value=np.nan)
+            else:
+                var = self._nc.createVariable(name, values.dtype, ("element",))
+            var[:] = values
+            var.setncatts(
+                {"units": units, "long_name": long_name, "coordinates": self._coordinates}
+            )
+        if contact_vars:
+            m = len(next(iter(contact_vars.values()))[0])
+            self._nc.createDimension("contact", m)
+            kw = {"zlib": True, "complevel": 4, "shuffle": True} if m else {}
+            for name, (values, units, long_name) in contact_vars.items():
+                values = np.asarray(values)
+                if values.dtype == object or values.dtype.kind == "U":
+                    var = self._nc.createVariable(name, str, ("contact",))
+                    var[:] = values.astype(object)
+                elif values.dtype.kind == "f":
+                    var = self._nc.createVariable(name, "f8", ("contact",), fill_value=np.nan, **kw)
+                    var[:] = values
+                else:
+                    var = self._nc.createVariable(name, values.dtype, ("contact",), **kw)
+                    var[:] = values
+                var.setncatts({"units": units, "long_name": long_name})
 
     def abort(self, exc: BaseException | None = None) -> None:
         """Close and remove the temporary file."""
@@ -262,7 +276,7 @@ class NetCDFSink:
             self._wait()  # (no other thread may touch the file when it closes)
         with contextlib.suppress(BaseException):
             self._stop_writer()
-        with contextlib.suppress(Exception):
+        with HDF5_LOCK, contextlib.suppress(Exception):
             self._nc.close()
         err = exc or RuntimeError("aborted")
         with contextlib.suppress(BaseException):

@@ -332,3 +332,30 @@ def test_simulating_to_a_file_from_the_cli_imports_no_xarray(tmp_path):
     assert "12 elements" in res.stdout
     with gd.open_result(out) as ds:  # and the file is a complete result
         assert ds.sizes["element"] == 12 and ds.attrs["energy_balance_relative_error"] < 1e-9
+
+
+def test_another_file_written_while_frames_are_being_written(tmp_path):
+    """HDF5 is not thread-safe: a second file (a checkpoint's skeleton) written while the
+    frames' thread writes a chunk row crashed the process until the sinks shared a lock.
+    In a subprocess, so that a crash fails the test; both files read back by xarray."""
+    code = f"""
+import numpy as np
+from gcode_dem.dataset import NetCDFSink
+n, rng = 20000, np.random.default_rng(0)
+a = NetCDFSink(r"{tmp_path / 'a.nc'}", {{"x": (np.zeros(n), "m", "x")}})
+for rep in range(3):
+    for k in range(a._rows):  # a full chunk row: the thread writes it now
+        a.write(float(rep * a._rows + k), 300 + 100 * rng.random(n), 300.0)
+    for j in range(5):
+        b = NetCDFSink(r"{tmp_path}" + f"/b{{j}}.nc", {{"x": (np.zeros(50), "m", "x")}})
+        b.write(0.0, np.zeros(50), 300.0)
+        b.finish({{"y": (np.ones(50), "1", "y")}}, {{"title": "b"}})
+a.finish({{}}, {{"title": "a"}})
+print(3 * a._rows)
+"""
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    with xr.open_dataset(tmp_path / "a.nc") as a:
+        assert a.sizes["time"] == int(res.stdout) and float(a.temperature.min()) >= 300.0
+    with xr.open_dataset(tmp_path / "b4.nc") as b:
+        assert float(b.y.sum()) == 50.0
