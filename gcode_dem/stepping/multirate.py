@@ -340,7 +340,14 @@ class _Multirate:
             b, x0 = np.where(slow, rhs, 0.0), np.where(slow, guess, 0.0)
             sums = np.where(slow, coef + k_sums, 0.0)
             return jacobi_cg(
-                self.add_half_k, coef, b, x0, self.buf, SLOW_CG_TOLERANCE, fast_rows, 10_000, sums
+                self.add_half_k,
+                coef,
+                b,
+                x0,
+                self.buf,
+                SLOW_CG_TOLERANCE,
+                fast_rows,
+                column_sums=sums,
             )
 
         return solve
