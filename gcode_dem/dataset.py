@@ -85,14 +85,14 @@ HDF5_LOCK = threading.RLock()
 class NetCDFSink:
     """Writes frames to a NetCDF file as they come (see :class:`gcode_dem.stepping.FrameSink`).
 
-    Frames are buffered a chunk row at a time (at most ~32 MB, whatever the run's length),
-    so memory does not grow with the number of frames; the time dimension is unlimited,
-    temperatures are chunked along time and element (8192 elements) and zlib-compressed.
-    A full chunk row is compressed and written by a thread of its own while the stepping
-    fills the other buffer (netCDF4 releases the GIL in the C library: the second core
-    does it; one write at a time, every netCDF4 call of the sinks under :data:`HDF5_LOCK`). The
-    file lives under a temporary name until :meth:`finish` renames it; :meth:`abort`
-    removes it.
+    Frames are buffered a chunk row at a time (at most ~32 MB a buffer, two buffers,
+    whatever the run's length), so memory does not grow with the number of frames; the
+    time dimension is unlimited, temperatures are chunked along time and element (8192
+    elements) and zlib-compressed. A full chunk row is compressed and written by a thread
+    of its own while the stepping fills the other buffer (netCDF4 releases the GIL in the C
+    library, so the second core does it; one write at a time, and every netCDF4 call of the
+    sinks under :data:`HDF5_LOCK`). The file lives under a temporary name until
+    :meth:`finish` renames it; :meth:`abort` removes it.
     """
 
     CHUNK_BYTES = 32 << 20

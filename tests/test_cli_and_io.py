@@ -338,11 +338,12 @@ def test_another_file_written_while_frames_are_being_written(tmp_path):
     """HDF5 is not thread-safe: a second file (a checkpoint's skeleton) written while the
     frames' thread writes a chunk row crashed the process until the sinks shared a lock.
     In a subprocess, so that a crash fails the test; both files read back by xarray."""
+    a_path = tmp_path / "a.nc"
     code = f"""
 import numpy as np
 from gcode_dem.dataset import NetCDFSink
 n, rng = 20000, np.random.default_rng(0)
-a = NetCDFSink(r"{tmp_path / 'a.nc'}", {{"x": (np.zeros(n), "m", "x")}})
+a = NetCDFSink(r"{a_path}", {{"x": (np.zeros(n), "m", "x")}})
 for rep in range(3):
     for k in range(a._rows):  # a full chunk row: the thread writes it now
         a.write(float(rep * a._rows + k), 300 + 100 * rng.random(n), 300.0)
