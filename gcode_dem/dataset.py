@@ -218,9 +218,10 @@ class NetCDFSink:
             pending.result()
 
     def _stop_writer(self) -> None:
+        """End the writer thread after the write in flight (its error left unraised)."""
         if self._writer is not None:
             self._writer.shutdown(wait=True)
-            self._writer = None
+            self._writer = self._pending = None
 
     def finish(
         self, element_vars: Fields, attrs: dict[str, Any], contact_vars: Fields | None = None
@@ -273,9 +274,7 @@ class NetCDFSink:
         import contextlib
 
         with contextlib.suppress(BaseException):
-            self._wait()  # (no other thread may touch the file when it closes)
-        with contextlib.suppress(BaseException):
-            self._stop_writer()
+            self._stop_writer()  # (no other thread may touch the file when it closes)
         with HDF5_LOCK, contextlib.suppress(Exception):
             self._nc.close()
         err = exc or RuntimeError("aborted")

@@ -332,7 +332,15 @@ def jacobi_cg(
     return x
 
 
-def _put_back_residual(product, inv, r, x, p, z, column_sums) -> None:  # noqa: ANN001
+def _put_back_residual(
+    product: Callable[[np.ndarray], np.ndarray],
+    inv: np.ndarray,
+    r: np.ndarray,
+    x: np.ndarray,
+    p: np.ndarray,
+    z: np.ndarray,
+    column_sums: np.ndarray | None,
+) -> None:
     """Correct ``x`` so that the residual sums to zero: the power ``sum(r)`` a solve leaves
     is energy the step would create or lose (the conduction terms cancel in the sum), so
     the energy balance closes whatever the tolerance. The correction ``lambda |r| / coef``
