@@ -11,6 +11,7 @@ temperature, the time above the bonding threshold and the reptation integral
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -65,6 +66,14 @@ class ElementRecord:
         self._above = np.zeros(n, bool)
         self._running_min = np.full(n, np.inf)
         self.tracking_tg = True
+        # a compiled step(record, t0, dt, before, after) -> bool (stepping.compiled's,
+        # set by a stepper that loads it); False: this step by the code below
+        self.step_kernel: Callable | None = None
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["step_kernel"] = None  # (set again by the stepper that resumes)
+        return state
 
     _ARRAYS = ("time_above_tg", "last_below_tg", "reheat_peak", "_above", "_running_min")
 
@@ -73,6 +82,7 @@ class ElementRecord:
         them, renumbered as positions in ``index`` (a copy; see :meth:`put`)."""
         sub = ElementRecord.__new__(ElementRecord)
         sub.tg, sub.tolerance, sub.tracking_tg = self.tg, self.tolerance, self.tracking_tg
+        sub.step_kernel = self.step_kernel
         for name in self._ARRAYS:
             setattr(sub, name, getattr(self, name)[index])
         sub.contacts = None if self.contacts is None else self.contacts.take(index, len(index))
@@ -99,6 +109,8 @@ class ElementRecord:
 
         ``before`` and ``after`` may cover only the first elements (those deposited).
         """
+        if self.step_kernel is not None and self.step_kernel(self, t0, dt, before, after):
+            return
         crossed_up = self._step_elements(t0, dt, before, after, printing)
         if self.contacts is not None:
             # the contacts need the elements that rose above their threshold: the same
@@ -160,10 +172,20 @@ class FollowedRows:
         self.row_of = np.full(len(pair_elements), -1, np.int64)  # contact -> row, -1: none
         self.k: int | None = None
         self.arr: dict[str, np.ndarray] = {}
+        self.block = np.zeros((0, 0))
         self.capacity = 0
         self._p_indices = np.zeros(0, np.int64)
         self._p_data = np.zeros(0)
         self._p_indptr = np.zeros(1, np.int64)
+
+    def __setstate__(self, state: dict) -> None:
+        # (a pickle or deep copy holds the float rows apart from their block: views again)
+        self.__dict__.update(state)
+        if self.arr:
+            floats = [name for name in self.names if name != "_above"]
+            for name, row in zip(floats, self.block, strict=True):
+                row[:] = self.arr[name]
+                self.arr[name] = row
 
     def flush(self, owner: object) -> bool:
         """Write the compact state back into ``owner``'s full arrays (attributes of the
@@ -227,10 +249,11 @@ class FollowedRows:
         """Arrays of ``capacity`` rows, keeping the first ``k`` (if any)."""
         k = self.k or 0
         old, old_indices, old_data = self.arr, self._p_indices, self._p_data
-        dtypes = {"idx": np.int64, "_above": bool}
-        self.arr = {
-            name: np.zeros(capacity, dtypes.get(name, float)) for name in ("idx", *self.names)
-        }
+        # the float fields are rows of one block (what a compiled loop takes in one argument)
+        floats = [name for name in self.names if name != "_above"]
+        self.block = np.zeros((len(floats), capacity))
+        self.arr = {"idx": np.zeros(capacity, np.int64), "_above": np.zeros(capacity, bool)}
+        self.arr.update(zip(floats, self.block, strict=True))
         self._p_indices = np.zeros(2 * capacity, np.int64)
         self._p_data = np.zeros(2 * capacity)
         self._p_indptr = np.arange(0, 2 * capacity + 1, 2, dtype=np.int64)
@@ -426,13 +449,19 @@ class ContactRecord:
         come back. ``risen``: the elements that rose above the threshold in this step, if
         the caller knows them.
         """
-        thr = self.threshold
-        # reheats: an element rising above the threshold brings its contacts back
         if risen is None:
-            hot = after >= thr
+            hot = after >= self.threshold
             known = self._hot_elements[: len(after)]
             risen = np.flatnonzero(hot > known)
             known[:] = hot
+        if self.prepare(before, after, risen):
+            self._step_rows(t0, dt, after)
+
+    def prepare(self, before: np.ndarray, after: np.ndarray, risen: np.ndarray) -> int:
+        """The first part of a :meth:`step`: the contacts of the elements ``risen`` above
+        the threshold come back, and the followed rows are rebuilt if they must be;
+        returns how many rows the step then updates."""
+        # reheats: an element rising above the threshold brings its contacts back
         if len(risen):
             back = self._contacts_of(risen)
             back = unique_sorted(back[~np.isnan(self.formed_time[back]) & ~self._followed[back]])
@@ -452,9 +481,12 @@ class ContactRecord:
                     )
         if self._dirty:
             self._rebuild(after)
-        k = self._rows.k
-        if not k:
-            return
+        return self._rows.k or 0
+
+    def _step_rows(self, t0: float, dt: float, after: np.ndarray) -> None:
+        """The rest of a :meth:`step`: the followed rows' interface temperatures, peaks,
+        crossings, time above and healing."""
+        thr, k = self.threshold, self._rows.k or 0
         a = self._rows.arr
         t_b = a["_tif"][:k]
         t_a = self._rows.interface(after)

@@ -22,7 +22,8 @@ import gcode_dem as gd
 from gcode_dem import checkpoint as ck
 
 PART = (6, 20, 20)  # 2,400 elements: 1-2 s of stepping whatever the method
-METHODS = ("euler", "euler+trbdf2", "heun+trbdf2", "multirate")
+# "multirate, compiled": its fast set and records in numba's loops (a part of any size)
+METHODS = ("euler", "euler+trbdf2", "heun+trbdf2", "multirate", "multirate, compiled")
 RESULTS = (
     "contact_bond_time",
     "contact_healing",
@@ -35,6 +36,10 @@ RESULTS = (
 
 
 def params(method: str, interval: float = 0.1) -> gd.Parameters:
+    if method == "multirate, compiled":
+        return gd.Parameters(
+            method="multirate", checkpoint_interval=interval, compiled_min_elements=0
+        )
     return gd.Parameters(method=method, checkpoint_interval=interval)
 
 

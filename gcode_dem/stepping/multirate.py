@@ -35,6 +35,7 @@ dropped, with the accuracy against the paper's stepper at a fine step: docs/perf
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -166,6 +167,7 @@ class _FastSet:
             shape=(m, m),
         )
         self.add_ff = product_adder(k_ff)
+        self.heun = heun_steps if o.compiled is None else o.compiled(k_ff)
         across = ~inside & (rows.col < na0)  # contacts to the slow set, all formed by t0
         self.fs_row, self.fs_col, self.fs_val = rows.row[across], rows.col[across], rows.val[across]
         self.n_old = int(np.searchsorted(index, na0))  # already deposited
@@ -244,7 +246,7 @@ class _FastSet:
             )
             fixed = air_f[:L] * o.t_amb + b0[:L]
             op = Operator(self.add_ff, L, wf, diag_f, fixed, gp_f, air_f, o.t_amb, b1, b2)
-            lost, gained, sums = heun_steps(op, tf, plate, offsets, t0, sub, printing)
+            lost, gained, sums = self.heun(op, tf, plate, offsets, t0, sub, printing)
             o.st.lost_air += lost
             o.st.from_plate += gained
             w2 += 0.5 * dt * float(np.sum(offsets[:-1] ** 2 + offsets[1:] ** 2))
@@ -303,6 +305,19 @@ class _Multirate:
         self.prev_T = np.zeros(n)
         self.prev_quad: tuple | None = None  # the last macro step's slow quadratic
         self.t, self.h_ladder = 0.0, self.macro  # where the run is, the pauses' step
+        self.compiled = self._compiled() if n >= self.params.compiled_min_elements else None
+
+    def _compiled(self) -> Callable | None:
+        """The compiled fast-set stepper's factory (numba, imported only where it pays);
+        the records' compiled step set too (the cooldown's after this uses it)."""
+        try:
+            from .compiled import CompiledHeun, record_step
+        except ImportError as err:  # pragma: no cover - numba is a dependency
+            warnings.warn(f"numba not usable ({err}): the fast set in numpy", stacklevel=2)
+            return None
+        if self.record is not None:
+            self.record.step_kernel = record_step
+        return CompiledHeun
 
     # ------------------------------------------------------------------ state
     def plate(self, t: float) -> float:

@@ -1,0 +1,332 @@
+"""Heun's steps of a fast set and its records in one compiled loop (numba).
+
+:func:`gcode_dem.stepping.kernels.heun_steps` costs about 25 numpy calls a step and the
+records 40 more a record step; on multirate's fast set (about 1,300 elements, 5,000
+followed contacts) that per-call overhead is most of the time. This module does the same
+arithmetic in the same order in compiled loops (the temperatures come out bitwise the
+same). Where a record step needs what only the records' own code does (a reheated element
+bringing unfollowed contacts back, the followed rows to be rebuilt), the loop stops before
+it, :meth:`ElementRecord.step` takes that record step, and the loop resumes. Imported only
+by the multirate method on parts of at least ``compiled_min_elements`` elements: numba's
+import and the load of the cached machine code cost about half a second
+(docs/performance.md).
+
+The arrays go in as tuples: ``op`` (the operator: CSR ``indptr, indices, data``, ``dt/C``,
+``diag, gp, fixed, lin, quad``), ``el`` (the element record's running minimum, reheat
+peak, above-Tg flag, time above Tg, last fall below it) and ``con`` (the contact record's
+element -> contacts index, formation times, followed flags, the followed rows' float block,
+above flags, contact ids and interface weights, last fall below the threshold, ever above).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+import scipy.sparse as sp
+
+from ..records import ContactRecord, ElementRecord
+from .kernels import RECORD_STRIDE, Operator, heun_steps
+
+_NJIT = {"cache": True, "nogil": True, "boundscheck": False, "error_model": "numpy"}
+#: The followed rows' float block, in FollowedRows' order (what _contact_step reads).
+_FLOATS = ("peak", "time_above", "integral", "_rate_prev", "_log_rate_prev", "_tif")
+assert tuple(n for n in ContactRecord._STATE if n != "_above") == _FLOATS
+
+
+@numba.njit(**_NJIT)
+def _increment(out, op, T, plate, s, n):
+    """``out = dt/C (f(s) + K T - D T)`` on rows ``0 .. n-1`` (kernels._increment's order)."""
+    indptr, indices, data, dtw, diag, gp, fixed, lin, quad = op
+    poly = len(lin) > 0
+    for r in range(n):
+        f = gp[r] * plate + fixed[r]
+        if poly:
+            f += (quad[r] * s + lin[r]) * s
+        acc = f
+        for jj in range(indptr[r], indptr[r + 1]):
+            acc += data[jj] * T[indices[jj]]
+        out[r] = (acc - diag[r] * T[r]) * dtw[r]
+
+
+@numba.njit(**_NJIT)
+def _needs_python(after, above, tg, con, n):
+    """Whether an element rising above Tg brings back contacts that are not followed (the
+    record's own code appends them)."""
+    elem_ptr, of_element, formed_time, followed = con[0], con[1], con[2], con[3]
+    for j in range(n):
+        if not above[j] and after[j] >= tg:
+            for q in range(elem_ptr[j], elem_ptr[j + 1]):
+                c = of_element[q]
+                if not followed[c] and not math.isnan(formed_time[c]):
+                    return True
+    return False
+
+
+@numba.njit(**_NJIT)
+def _element_step(t0, dt, before, after, el, tg, tol, n):
+    """ElementRecord._step_elements, Tg followed."""
+    el_min, el_peak, el_above, el_time, el_last = el
+    for j in range(n):
+        a = after[j]
+        low = min(el_min[j], a)
+        el_min[j] = low
+        if a > low + tol:
+            p = el_peak[j]
+            el_peak[j] = a if math.isnan(p) or a > p else p
+        prev = el_above[j]
+        if prev:
+            el_time[j] += dt
+        now = a >= tg
+        if prev != now:
+            b = before[j]
+            frac = min(max((b - tg) / (b - a), 0.0), 1.0)
+            if prev:
+                el_time[j] += -(1.0 - frac) * dt
+                el_last[j] = t0 + frac * dt
+            else:
+                el_time[j] += (1.0 - frac) * dt
+                el_last[j] = math.nan
+        el_above[j] = now
+
+
+@numba.njit(**_NJIT)
+def _healing(t_a, r0, lr0, dt, rate):
+    """``(ln rate, rate, dt times the rate's mean)``: HealingRate.with_log and bonds.log_mean."""
+    lowest, shift, ra, rb = rate
+    log_r = ra + -rb / (max(t_a, lowest) + shift) if t_a >= lowest else -math.inf
+    r1 = math.exp(log_r)
+    du = log_r - lr0
+    mean = math.expm1(du)
+    mean /= du
+    mean *= r0
+    if not (math.isfinite(du) and math.isfinite(mean)):
+        mean = 0.5 * (r0 + r1)
+    return log_r, r1, dt * mean
+
+
+@numba.njit(**_NJIT)
+def _contact_step(t0, dt, after, con, thr, rate, h0, k):
+    """ContactRecord.step on its followed rows, nothing coming back."""
+    rows_f, rows_above, rows_idx, p_ind, p_dat, last_below, ever_above = con[4:]
+    peak, time_above, integral, rate_prev, log_rate_prev, tif = rows_f
+    for r in range(k):
+        t_a = 0.0
+        t_a += p_dat[2 * r] * after[p_ind[2 * r]]
+        t_a += p_dat[2 * r + 1] * after[p_ind[2 * r + 1]]
+        p = peak[r]
+        peak[r] = t_a if math.isnan(p) or t_a > p else p
+        was = rows_above[r]
+        now = t_a >= thr
+        if was:
+            time_above[r] += dt
+        if now != was:
+            b = tif[r]
+            cross = min(max((b - thr) / (b - t_a), 0.0), 1.0)
+            c = rows_idx[r]
+            if was:
+                time_above[r] += (cross - 1.0) * dt
+                last_below[c] = t0 + cross * dt
+            else:
+                time_above[r] += (1.0 - cross) * dt
+                last_below[c] = math.nan
+                ever_above[c] = True
+        if r >= h0:
+            log_r, r1, gain = _healing(t_a, rate_prev[r], log_rate_prev[r], dt, rate)
+            integral[r] += gain
+            rate_prev[r], log_rate_prev[r] = r1, log_r
+        rows_above[r] = now
+        tif[r] = t_a
+
+
+@numba.njit(**_NJIT)
+def _risen(after, above, tg, n):
+    """The elements rising above Tg in a step (ElementRecord._step_elements' ``up``)."""
+    count = 0
+    for j in range(n):
+        count += not above[j] and after[j] >= tg
+    out = np.empty(count, np.int64)
+    count = 0
+    for j in range(n):
+        if not above[j] and after[j] >= tg:
+            out[count] = j
+            count += 1
+    return out
+
+
+@numba.njit(**_NJIT)
+def _record_step(t0, dt, before, after, n, flags, el, el_s, con, con_s, rows):
+    """One record step, its contacts' rows prepared (ContactRecord.prepare)."""
+    tg, tol = el_s
+    _element_step(t0, dt, before, after, el, tg, tol, n)
+    if flags[1]:
+        thr, lowest, shift, ra, rb = con_s
+        _contact_step(t0, dt, after, con, thr, (lowest, shift, ra, rb), rows[0], rows[1])
+
+
+@numba.njit(**_NJIT)
+def _steps(i_start, m, offsets, plate, t_ref, op, T, n, scratch, stride, rec):
+    """Heun's steps ``i_start .. m-1``; returns the step whose record step is left to
+    :func:`record_step` (its Heun step done, the scratch's last row the record span's
+    start), or ``m``.
+    ``rec``: the record's arguments of :func:`_record_step` after ``n``."""
+    sums, before, k1, k2, rec_before = scratch
+    flags = rec[0]
+    if i_start == 0:
+        for r in range(n):
+            sums[r] = 0.0
+    for i in range(i_start, m):
+        for r in range(n):
+            before[r] = T[r]
+        _increment(k1, op, T, plate[i], offsets[i], n)
+        for r in range(n):
+            T[r] = before[r] + k1[r]
+            sums[r] += before[r]
+            sums[r] += T[r]
+        _increment(k2, op, T, plate[i + 1], offsets[i + 1], n)
+        for r in range(n):
+            T[r] = before[r] + (k2[r] + k1[r]) * 0.5
+        if not flags[0]:
+            continue
+        if i % stride == 0:
+            for r in range(n):
+                rec_before[r] = before[r]
+        if (i + 1) % stride == 0 or i == m - 1:
+            first = i - i % stride
+            t0, span = t_ref + offsets[first], offsets[i + 1] - offsets[first]
+            if flags[1] and (not flags[2] or _needs_python(T, rec[1][2], rec[2][0], rec[3], n)):
+                return i
+            _record_step(t0, span, rec_before, T, n, *rec)
+    return m
+
+
+@numba.njit(**_NJIT)
+def _books(air, gp, sums, n):
+    """``air @ sums, air.sum(), gp @ sums, gp.sum()`` over the first ``n``."""
+    a_s, a_1, g_s, g_1 = 0.0, 0.0, 0.0, 0.0
+    for r in range(n):
+        a_s += air[r] * sums[r]
+        a_1 += air[r]
+        g_s += gp[r] * sums[r]
+        g_1 += gp[r]
+    return a_s, a_1, g_s, g_1
+
+
+_F, _I, _B = np.zeros(0), np.zeros(0, np.int64), np.zeros(0, bool)
+_NO_EL = (_F, _F, _B, _F, _F)
+_NO_CON = (_I, _I, _F, _B, np.zeros((6, 0)), _B, _I, _I, _F, _F, _B)
+
+
+def _record_args(record: ElementRecord | None) -> tuple | None:
+    """The record as :func:`_record_step` takes it (flags: record, contacts, their rows
+    usable), or None where its own code must take every record step (Tg no longer
+    followed, a bonding threshold other than Tg)."""
+    if record is None:
+        return ((False, False, False), _NO_EL, (0.0, 0.0), _NO_CON, (0.0,) * 5, (0, 0))
+    if not record.tracking_tg:
+        return None
+    el = (
+        record._running_min,
+        record.reheat_peak,
+        record._above,
+        record.time_above_tg,
+        record.last_below_tg,
+    )
+    el_s = (record.tg, record.tolerance)
+    c = record.contacts
+    if c is None:
+        return ((True, False, False), el, el_s, _NO_CON, (0.0,) * 5, (0, 0))
+    if c.threshold != record.tg:
+        return None
+    rows = c._rows
+    if rows.k is None or c._dirty:  # rebuilt by the record's own code at its next step
+        return ((True, True, False), el, el_s, _NO_CON, (0.0,) * 5, (0, 0))
+    rate = c.rate
+    shift = 0.0 if rate.model == "arrhenius" else rate.shift
+    con = (
+        c._element_ptr,
+        c._of_element,
+        c.formed_time,
+        c._followed,
+        rows.block,
+        rows.arr["_above"],
+        rows.arr["idx"],
+        rows._p_indices,
+        rows._p_data,
+        c.last_below,
+        c.ever_above,
+    )
+    con_s = (c.threshold, rate.lowest, shift, rate.a, rate.b)
+    return ((True, True, True), el, el_s, con, con_s, (c._h0, rows.k))
+
+
+def record_step(
+    record: ElementRecord, t0: float, dt: float, before: np.ndarray, after: np.ndarray
+) -> bool:
+    """:meth:`ElementRecord.step` compiled where it can be (a record's ``step_kernel``);
+    returns whether it was. The contacts coming back on a reheat and a rebuild of the
+    followed rows are the record's own code (:meth:`ContactRecord.prepare`)."""
+    if _record_args(record) is None:
+        return False
+    n = len(after)
+    c = record.contacts
+    if c is not None:
+        c.prepare(before, after, _risen(after, record._above, record.tg, n))
+    _record_step(float(t0), float(dt), before, after, n, *_record_args(record))
+    return True
+
+
+class CompiledHeun:
+    """``heun_steps`` (same arguments, same results to rounding) for the operators of one
+    CSR matrix ``K``: the fast set's of a macro step."""
+
+    def __init__(self, K: sp.csr_array):
+        self.csr = (K.indptr.astype(np.int64), K.indices.astype(np.int64), K.data.astype(float))
+        self.scratch = np.empty((5, K.shape[0]))  # sums, before, k1, k2, the record's start
+        self.dtw = np.empty(K.shape[0])
+
+    def __call__(
+        self,
+        op: Operator,
+        T: np.ndarray,
+        plate: np.ndarray,
+        offsets: np.ndarray,
+        t_ref: float,
+        record: ElementRecord | None,
+        printing: bool,
+    ) -> tuple[float, float, np.ndarray]:
+        rec = _record_args(record)
+        if rec is None or op.radiation is not None or op.enthalpy is not None:
+            return heun_steps(op, T, plate, offsets, t_ref, record, printing)
+        n, m = op.n, len(offsets) - 1
+        dt = float(offsets[1] - offsets[0])
+        poly = op.lin is not None and op.quad is not None
+        dtw = np.multiply(op.w[:n], dt, out=self.dtw[:n])
+        ops = (
+            *self.csr,
+            dtw,
+            op.diag,
+            op.gp,
+            op.fixed,
+            op.lin if poly else _F,
+            op.quad if poly else _F,
+        )
+        scratch = tuple(self.scratch[:, :n])  # (sums zeroed by _steps)
+        i = 0
+        while i < m:
+            i = _steps(i, m, offsets, plate, float(t_ref), ops, T, n, scratch, RECORD_STRIDE, rec)
+            if i < m:  # this record step by the records' own code
+                first = i - i % RECORD_STRIDE
+                span = float(offsets[i + 1] - offsets[first])
+                assert record is not None
+                t_first = t_ref + offsets[first]
+                if not record_step(record, t_first, span, scratch[4], T[:n]):
+                    record.step(t_first, span, scratch[4], T[:n], printing=printing)
+                i += 1
+                rec = _record_args(record)
+                assert rec is not None  # (the kind of record does not change within a run)
+        a_s, a_1, g_s, g_1 = _books(op.air, op.gp, scratch[0], n)
+        lost = 0.5 * dt * (a_s - 2 * m * op.t_amb * a_1)
+        gained = 0.5 * dt * (g_1 * float(plate[:-1].sum() + plate[1:].sum()) - g_s)
+        return lost, gained, scratch[0].copy()

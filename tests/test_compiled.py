@@ -1,0 +1,117 @@
+"""The compiled fast set (numba): the same arithmetic as numpy's, so the same results, and
+numba loaded only for parts big enough for it."""
+
+from __future__ import annotations
+
+import copy
+import pickle
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import gcode_dem as gd
+from gcode_dem.records import ContactRecord, FollowedRows
+from gcode_dem.stepping import compiled
+
+NEVER, ALWAYS = 10**12, 0
+
+RESULTS = (
+    "temperature",
+    "time_above_tg",
+    "last_below_tg_time",
+    "reheat_peak_temperature",
+    "contact_peak_temperature",
+    "contact_bond_time",
+    "contact_time_to_last_below",
+    "contact_healing",
+)
+
+
+def _both(tp: gd.Toolpath, **kw: object) -> tuple:
+    runs = [
+        gd.simulate(tp, gd.Parameters(method="multirate", compiled_min_elements=limit, **kw))
+        for limit in (NEVER, ALWAYS)
+    ]
+    return tuple(runs)
+
+
+def _assert_same(a, b, names=RESULTS) -> None:  # noqa: ANN001
+    for name in names:
+        x, y = np.asarray(a[name].values), np.asarray(b[name].values)
+        assert np.array_equal(np.isnan(x), np.isnan(y)), name
+        assert np.allclose(x, y, rtol=0, atol=1e-9, equal_nan=True), name
+
+
+@pytest.fixture
+def counted(monkeypatch):
+    """How many fast-set record steps the compiled loop left to the records' own code."""
+    calls = {"steps": 0, "left": 0}
+    inner = compiled._steps
+
+    def steps(i_start, m, *args):  # noqa: ANN001, ANN202
+        stop = inner(i_start, m, *args)
+        calls["steps"] += 1
+        calls["left"] += stop < m
+        return stop
+
+    monkeypatch.setattr(compiled, "_steps", steps)
+    return calls
+
+
+def test_compiled_fast_set_gives_numpys_results(counted):
+    """Six layers: later layers reheat earlier elements above Tg, which brings their
+    contacts back (the records' own code takes those steps), and the rest compiled."""
+    a, b = _both(gd.rectangle(6, 8, 8))
+    _assert_same(a, b)
+    assert counted["steps"] > 100 and 0 < counted["left"] < counted["steps"]
+    for ds in (a, b):
+        assert ds.attrs["energy_balance_relative_error"] < 1e-10
+    assert a.attrs["energy_balance_relative_error"] == pytest.approx(
+        b.attrs["energy_balance_relative_error"], abs=1e-12
+    )
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {"track_bonds": False},  # the element record alone
+        {"bond_temperature": 350.0},  # another threshold: the records' own code
+        {"healing_model": "arrhenius"},
+    ],
+    ids=["no-bonds", "threshold", "arrhenius"],
+)
+def test_compiled_fast_set_variants(kw):
+    a, b = _both(gd.rectangle(3, 6, 6), **kw)
+    names = RESULTS if kw.get("track_bonds", True) else RESULTS[:4]
+    _assert_same(a, b, names)
+
+
+def test_numba_is_loaded_only_for_big_parts():
+    code = (
+        "import sys, gcode_dem as gd\n"
+        "gd.simulate(gd.rectangle(2, 3, 5), gd.Parameters(method='multirate'))\n"
+        "assert 'numba' not in sys.modules, 'numba loaded for a small part'\n"
+        "gd.simulate(gd.rectangle(2, 3, 5),"
+        " gd.Parameters(method='multirate', compiled_min_elements=10))\n"
+        "assert 'numba' in sys.modules\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
+@pytest.mark.parametrize("copy_of", [lambda r: pickle.loads(pickle.dumps(r)), copy.deepcopy])
+def test_followed_rows_copied_keep_their_block(copy_of):
+    """The compiled loop writes the followed contacts' float state through one block; a
+    checkpoint's copy must keep the dict's rows views of it."""
+    names = ContactRecord._STATE
+    rows = FollowedRows(names, np.zeros((5, 2), np.int64), np.ones((5, 2)))
+    rows.reset(np.arange(3), {n: np.arange(3.0) + 10 * i for i, n in enumerate(names)})
+    again = copy_of(rows)
+    floats = [n for n in names if n != "_above"]
+    for i, name in enumerate(floats):
+        assert np.shares_memory(again.arr[name], again.block)
+        again.block[i, 0] = -1.0
+        assert again.arr[name][0] == -1.0
+    # (the values kept, past the first row just set)
+    assert np.array_equal(again.arr["_tif"][1:3], np.arange(1.0, 3.0) + 10 * names.index("_tif"))
