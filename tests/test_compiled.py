@@ -29,9 +29,9 @@ RESULTS = (
 )
 
 
-def _both(tp: gd.Toolpath, **kw: object) -> tuple:
+def _both(tp: gd.Toolpath, method: str = "multirate", **kw: object) -> tuple:
     runs = [
-        gd.simulate(tp, gd.Parameters(method="multirate", compiled_min_elements=limit, **kw))
+        gd.simulate(tp, gd.Parameters(method=method, compiled_min_elements=limit, **kw))
         for limit in (NEVER, ALWAYS)
     ]
     return tuple(runs)
@@ -71,6 +71,14 @@ def test_compiled_fast_set_gives_numpys_results(counted):
     assert a.attrs["energy_balance_relative_error"] == pytest.approx(
         b.attrs["energy_balance_relative_error"], abs=1e-12
     )
+
+
+def test_compiled_explicit_method_gives_numpys_results(counted):
+    """``heun+trbdf2``: Heun's steps of the whole deposited part and the records."""
+    a, b = _both(gd.paper_dataset(1), "heun+trbdf2")
+    _assert_same(a, b)
+    assert counted["steps"] > 1000
+    assert abs(a.attrs["energy_balance_relative_error"]) < 1e-10
 
 
 @pytest.mark.parametrize(

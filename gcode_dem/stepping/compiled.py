@@ -1,15 +1,15 @@
-"""Heun's steps of a fast set and its records in one compiled loop (numba).
+"""Heun's steps and the records' steps in compiled loops (numba).
 
 :func:`gcode_dem.stepping.kernels.heun_steps` costs about 25 numpy calls a step and the
 records 40 more a record step; on multirate's fast set (about 1,300 elements, 5,000
-followed contacts) that per-call overhead is most of the time. This module does the same
-arithmetic in the same order in compiled loops (the temperatures come out bitwise the
-same). Where a record step needs what only the records' own code does (a reheated element
-bringing unfollowed contacts back, the followed rows to be rebuilt), the loop stops before
-it, :meth:`ElementRecord.step` takes that record step, and the loop resumes. Imported only
-by the multirate method on parts of at least ``compiled_min_elements`` elements: numba's
-import and the load of the cached machine code cost about half a second
-(docs/performance.md).
+followed contacts) and on parts of a few thousand elements that per-call overhead is most
+of the time. This module does the same arithmetic in the same order in compiled loops (the
+temperatures come out bitwise the same). What only the records' own code does, the
+contacts a reheated element brings back and a rebuild of the followed rows
+(:meth:`ContactRecord.prepare`), runs before such a record step: the loop stops there and
+:func:`record_step` takes it. Loaded by :func:`gcode_dem.stepping.kernels.load_compiled`,
+only for parts of ``compiled_min_elements`` or more: numba's import and the load of the
+cached machine code cost a few tenths of a second (docs/performance.md).
 
 The arrays go in as tuples: ``op`` (the operator: CSR ``indptr, indices, data``, ``dt/C``,
 ``diag, gp, fixed, lin, quad``), ``el`` (the element record's running minimum, reheat

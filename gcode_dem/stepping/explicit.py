@@ -28,6 +28,7 @@ from .kernels import (
     euler_steps,
     heun_steps,
     heun_steps_tabled,
+    load_compiled,
     product_adder,
 )
 from .problem import Observers, Problem
@@ -84,6 +85,10 @@ class _ExplicitRun:
         self.is_output[np.searchsorted(times, sched.output_times - eps, side="left")] = True
         self.K = problem.conductance_matrix
         self.add_k = product_adder(self.K)
+        self.heun_steps: Callable = heun_steps
+        if self.heun and not self.tabled and problem.n >= p.compiled_min_elements:
+            factory = load_compiled(observers.record)
+            self.heun_steps = heun_steps if factory is None else factory(self.K)
         # ((dt, slope), A T adder) of the augmented Euler step after the print
         self.cached: tuple[tuple[float, float], Callable] | None = None
         self.k = 0  # the next event
@@ -167,7 +172,9 @@ class _ExplicitRun:
         if self.heun and self.tabled:
             lost, gained = heun_steps_tabled(op, st.T, tp, offsets, float(t_k), record, not cooling)
         elif self.heun:
-            lost, gained, _ = heun_steps(op, st.T, tp, offsets, float(t_k), record, not cooling)
+            lost, gained, _ = self.heun_steps(
+                op, st.T, tp, offsets, float(t_k), record, not cooling
+            )
         else:
             lost, gained = euler_steps(op, st.T, tp, t_k, dt, record, not cooling)
         st.lost_air += lost

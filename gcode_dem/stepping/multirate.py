@@ -35,7 +35,6 @@ dropped, with the accuracy against the paper's stepper at a fine step: docs/perf
 from __future__ import annotations
 
 import math
-import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -57,6 +56,7 @@ from .kernels import (
     Operator,
     heun_steps,
     jacobi_cg,
+    load_compiled,
     product_adder,
     trbdf2_step,
 )
@@ -305,19 +305,8 @@ class _Multirate:
         self.prev_T = np.zeros(n)
         self.prev_quad: tuple | None = None  # the last macro step's slow quadratic
         self.t, self.h_ladder = 0.0, self.macro  # where the run is, the pauses' step
-        self.compiled = self._compiled() if n >= self.params.compiled_min_elements else None
-
-    def _compiled(self) -> Callable | None:
-        """The compiled fast-set stepper's factory (numba, imported only where it pays);
-        the records' compiled step set too (the cooldown's after this uses it)."""
-        try:
-            from .compiled import CompiledHeun, record_step
-        except ImportError as err:  # pragma: no cover - numba is a dependency
-            warnings.warn(f"numba not usable ({err}): the fast set in numpy", stacklevel=2)
-            return None
-        if self.record is not None:
-            self.record.step_kernel = record_step
-        return CompiledHeun
+        big = n >= self.params.compiled_min_elements
+        self.compiled = load_compiled(self.record) if big else None
 
     # ------------------------------------------------------------------ state
     def plate(self, t: float) -> float:
