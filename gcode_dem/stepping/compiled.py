@@ -7,7 +7,7 @@ of the time. This module does the same arithmetic in the same order in compiled 
 temperatures come out bitwise the same). What only the records' own code does, the
 contacts a reheated element brings back and a rebuild of the followed rows
 (:meth:`ContactRecord.prepare`), runs before such a record step: the loop stops there and
-:func:`record_step` takes it. Loaded by :func:`gcode_dem.stepping.kernels.load_compiled`,
+:func:`record_step` takes it. Loaded by :func:`gcode_dem.stepping.explicit.load_compiled`,
 only for parts of ``compiled_min_elements`` or more: numba's import and the load of the
 cached machine code cost a few tenths of a second (docs/performance.md).
 

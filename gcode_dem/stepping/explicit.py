@@ -15,11 +15,13 @@ step is explicit Euler's, to the end.
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
+from ..records import ElementRecord
 from .events import EVENT_RESOLUTION, merge_times, plate_temperature
 from .kernels import (
     Operator,
@@ -28,7 +30,6 @@ from .kernels import (
     euler_steps,
     heun_steps,
     heun_steps_tabled,
-    load_compiled,
     product_adder,
 )
 from .problem import Observers, Problem
@@ -38,6 +39,21 @@ from .state import State
 #: fast cooling is over, s; then the implicit cooldown starts at IMPLICIT_FIRST_STEP, s.
 EXPLICIT_COOLDOWN = 3.0
 IMPLICIT_FIRST_STEP = 0.25
+
+
+def load_compiled(record: ElementRecord | None) -> Callable | None:
+    """The compiled Heun stepper's factory, ``f(K)`` -> a ``heun_steps`` for operators of
+    ``K`` (:mod:`gcode_dem.stepping.compiled`), and the record's compiled step set; None,
+    with a warning, where numba cannot be imported. (numba is imported here, only by the
+    steppers of parts of ``compiled_min_elements`` or more.)"""
+    try:
+        from .compiled import CompiledHeun, record_step
+    except ImportError as err:  # pragma: no cover - numba is a dependency
+        warnings.warn(f"numba not usable ({err}): stepping in numpy", stacklevel=2)
+        return None
+    if record is not None:  # (the cooldown's steps after the print use it too)
+        record.step_kernel = record_step
+    return CompiledHeun
 
 
 @dataclass(frozen=True)

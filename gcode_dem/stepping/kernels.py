@@ -7,7 +7,6 @@ A kernel knows nothing of depositions, frames or methods: it steps the arrays it
 from __future__ import annotations
 
 import math
-import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -139,21 +138,6 @@ def heun_steps(
             record.step(t_ref + offsets[first], span, rec_before, Tv, printing=printing)
     lost, gained = _heun_books(dt, m, air[:n], gv, sums, plate, t_amb)
     return lost, gained, sums
-
-
-def load_compiled(record: ElementRecord | None) -> Callable | None:
-    """The compiled Heun stepper's factory, ``f(K)`` -> a ``heun_steps`` for operators of
-    ``K`` (:mod:`gcode_dem.stepping.compiled`), and the record's compiled step set; None,
-    with a warning, where numba cannot be imported. (numba is imported here, only by the
-    steppers of parts of ``compiled_min_elements`` or more.)"""
-    try:
-        from .compiled import CompiledHeun, record_step
-    except ImportError as err:  # pragma: no cover - numba is a dependency
-        warnings.warn(f"numba not usable ({err}): stepping in numpy", stacklevel=2)
-        return None
-    if record is not None:  # (the cooldown's steps after the print use it too)
-        record.step_kernel = record_step
-    return CompiledHeun
 
 
 def _heun_books(dt, m, air, gp, sums, plate, t_amb) -> tuple[float, float]:  # noqa: ANN001

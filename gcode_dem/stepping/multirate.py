@@ -46,7 +46,7 @@ from ..parameters import Parameters
 from ..records import ElementRecord
 from .cooldown import IMPLICIT_GROWTH
 from .events import EVENT_RESOLUTION, merge_times, plate_temperature
-from .explicit import Handover
+from .explicit import Handover, load_compiled
 from .kernels import (
     TRBDF2_GAMMA,
     TRBDF2_Q0,
@@ -56,7 +56,6 @@ from .kernels import (
     Operator,
     heun_steps,
     jacobi_cg,
-    load_compiled,
     product_adder,
     trbdf2_step,
 )
