@@ -11,8 +11,7 @@ temperature, the time above the bonding threshold and the reptation integral
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -66,13 +65,14 @@ class ElementRecord:
         self._above = np.zeros(n, bool)
         self._running_min = np.full(n, np.inf)
         self.tracking_tg = True
-        # a compiled step(record, t0, dt, before, after) -> bool (stepping.compiled's,
-        # set by a stepper that loads it); False: this step by the code below
-        self.step_kernel: Callable | None = None
+        # compiled versions of step and activate (stepping.compiled.RECORD_KERNELS, set by
+        # a stepper that loads them): kernels.step(self, t0, dt, before, after) and
+        # kernels.activate(self, new, temperature, time) -> bool, False: the code below
+        self.kernels: Any = None
 
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
-        state["step_kernel"] = None  # (set again by the stepper that resumes)
+        state["kernels"] = None  # (set again by the stepper that resumes)
         return state
 
     _ARRAYS = ("time_above_tg", "last_below_tg", "reheat_peak", "_above", "_running_min")
@@ -82,7 +82,7 @@ class ElementRecord:
         them, renumbered as positions in ``index`` (a copy; see :meth:`put`)."""
         sub = ElementRecord.__new__(ElementRecord)
         sub.tg, sub.tolerance, sub.tracking_tg = self.tg, self.tolerance, self.tracking_tg
-        sub.step_kernel = self.step_kernel
+        sub.kernels = self.kernels
         for name in self._ARRAYS:
             setattr(sub, name, getattr(self, name)[index])
         sub.contacts = None if self.contacts is None else self.contacts.take(index, len(index))
@@ -97,6 +97,8 @@ class ElementRecord:
 
     def activate(self, new: slice, temperature: np.ndarray, time: float = math.nan) -> None:
         """Elements ``new`` were deposited at ``time`` (their contacts form then)."""
+        if self.kernels is not None and self.kernels.activate(self, new, temperature, time):
+            return
         self._above[new] = temperature[new] >= self.tg
         self._running_min[new] = temperature[new]
         if self.contacts is not None:
@@ -109,7 +111,7 @@ class ElementRecord:
 
         ``before`` and ``after`` may cover only the first elements (those deposited).
         """
-        if self.step_kernel is not None and self.step_kernel(self, t0, dt, before, after):
+        if self.kernels is not None and self.kernels.step(self, t0, dt, before, after):
             return
         crossed_up = self._step_elements(t0, dt, before, after, printing)
         if self.contacts is not None:

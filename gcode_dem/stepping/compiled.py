@@ -21,12 +21,13 @@ above flags, contact ids and interface weights, last fall below the threshold, e
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import numba
 import numpy as np
 import scipy.sparse as sp
 
-from ..records import ContactRecord, ElementRecord
+from ..records import PRUNE_EVERY, ContactRecord, ElementRecord
 from .kernels import RECORD_STRIDE, Operator, heun_steps
 
 _NJIT = {"cache": True, "nogil": True, "boundscheck": False, "error_model": "numpy"}
@@ -213,6 +214,101 @@ def _books(air, gp, sums, n):
     return a_s, a_1, g_s, g_1
 
 
+@numba.njit(**_NJIT)
+def _activate(a, b, T, time, el, tg, ends, c_arr, thr, rate, rows, k):
+    """ElementRecord.activate and ContactRecord.activate of elements ``a .. b-1`` whose
+    contacts ``ends = (by_second, second_ptr, first, second, weight)`` are appended to the
+    followed rows from row ``k`` (room checked by the caller)."""
+    el_min, el_above = el[0], el[2]
+    by_second, second_ptr, first, second, weight = ends
+    formed_time, cover, ever_above, followed, hot, time_above_full, integral_full = c_arr
+    block, rows_above, rows_idx, row_of, p_ind, p_dat = rows
+    peak, time_above, integral, rate_prev, log_rate_prev, tif_rows = block
+    for j in range(a, b):
+        el_above[j] = T[j] >= tg
+        el_min[j] = T[j]
+        hot[j] = T[j] >= thr
+    lowest, shift, ra, rb = rate
+    for q in range(second_ptr[a], second_ptr[b]):
+        c = by_second[q]
+        fa, fb, w = first[c], second[c], weight[c]
+        tif = T[fb] + w * (T[fa] - T[fb])
+        above = tif >= thr
+        log_r = ra + -rb / (max(tif, lowest) + shift) if tif >= lowest else -math.inf
+        formed_time[c] = time
+        cover[c] = T[fa]
+        ever_above[c] = ever_above[c] or above
+        followed[c] = True
+        r = k + q - second_ptr[a]
+        rows_idx[r], row_of[c] = c, r
+        peak[r], time_above[r], integral[r] = tif, time_above_full[c], integral_full[c]
+        rows_above[r], rate_prev[r], log_rate_prev[r], tif_rows[r] = (
+            above,
+            math.exp(log_r),
+            log_r,
+            tif,
+        )
+        p_ind[2 * r], p_ind[2 * r + 1] = fa, fb
+        p_dat[2 * r], p_dat[2 * r + 1] = w, 1.0 - w
+
+
+def record_activate(
+    record: ElementRecord, new: slice, temperature: np.ndarray, time: float
+) -> bool:
+    """:meth:`ElementRecord.activate` compiled where its contacts join the followed rows
+    (a record's ``kernels``); returns whether it was."""
+    c = record.contacts
+    if c is None:
+        return False
+    rows, lo, hi = c._rows, c._second_ptr[new.start], c._second_ptr[new.stop]
+    count = int(hi - lo)
+    if (
+        not count
+        or c._dirty
+        or rows.k is None
+        or (c._activations + 1) % PRUNE_EVERY == 0
+        or rows.k + count > rows.capacity
+    ):
+        return False
+    rate = c.rate
+    shift = 0.0 if rate.model == "arrhenius" else rate.shift
+    _activate(
+        new.start,
+        new.stop,
+        temperature,
+        float(time),
+        (record._running_min, record.reheat_peak, record._above),
+        record.tg,
+        (c._by_second, c._second_ptr, c.first, c.second, c.weight),
+        (
+            c.formed_time,
+            c.cover_temperature,
+            c.ever_above,
+            c._followed,
+            c._hot_elements,
+            c.time_above,
+            c.integral,
+        ),  # fmt: skip
+        c.threshold,
+        (rate.lowest, shift, rate.a, rate.b),
+        (
+            rows.block,
+            rows.arr["_above"],
+            rows.arr["idx"],
+            rows.row_of,
+            rows._p_indices,
+            rows._p_data,
+        ),  # fmt: skip
+        rows.k,
+    )
+    rows.k += count
+    c._activations += 1
+    return True
+
+
+#: What a record calls instead of its own step and activate (ElementRecord.kernels).
+RECORD_KERNELS = SimpleNamespace(step=None, activate=record_activate)
+
 _F, _I, _B = np.zeros(0), np.zeros(0, np.int64), np.zeros(0, bool)
 _NO_EL = (_F, _F, _B, _F, _F)
 _NO_CON = (_I, _I, _F, _B, np.zeros((6, 0)), _B, _I, _I, _F, _F, _B)
@@ -264,7 +360,7 @@ def _record_args(record: ElementRecord | None) -> tuple | None:
 def record_step(
     record: ElementRecord, t0: float, dt: float, before: np.ndarray, after: np.ndarray
 ) -> bool:
-    """:meth:`ElementRecord.step` compiled where it can be (a record's ``step_kernel``);
+    """:meth:`ElementRecord.step` compiled where it can be (a record's ``kernels``);
     returns whether it was. The contacts coming back on a reheat and a rebuild of the
     followed rows are the record's own code (:meth:`ContactRecord.prepare`)."""
     if _record_args(record) is None:
@@ -330,3 +426,6 @@ class CompiledHeun:
         lost = 0.5 * dt * (a_s - 2 * m * op.t_amb * a_1)
         gained = 0.5 * dt * (g_1 * float(plate[:-1].sum() + plate[1:].sum()) - g_s)
         return lost, gained, scratch[0].copy()
+
+
+RECORD_KERNELS.step = record_step

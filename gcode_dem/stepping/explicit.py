@@ -47,12 +47,12 @@ def load_compiled(record: ElementRecord | None) -> Callable | None:
     with a warning, where numba cannot be imported. (numba is imported here, only by the
     steppers of parts of ``compiled_min_elements`` or more.)"""
     try:
-        from .compiled import CompiledHeun, record_step
+        from .compiled import RECORD_KERNELS, CompiledHeun
     except ImportError as err:  # pragma: no cover - numba is a dependency
         warnings.warn(f"numba not usable ({err}): stepping in numpy", stacklevel=2)
         return None
     if record is not None:  # (the cooldown's steps after the print use it too)
-        record.step_kernel = record_step
+        record.kernels = RECORD_KERNELS
     return CompiledHeun
 
 
