@@ -373,14 +373,46 @@ def record_step(
     return True
 
 
+@numba.njit(**_NJIT)
+def _span_setup(s_first, dt, m, plate_c, w, air, b0, t_amb, n, offsets, plate, dtw, fixed):
+    """What multirate's fast set computes before a span of steps (offsets ``s_first + dt
+    k``, the plate at ``plate_c``, ``dt/C`` and the forcing's constant part)."""
+    for k in range(m + 1):
+        offsets[k] = s_first + dt * k
+        plate[k] = plate_c
+    step = offsets[1] - offsets[0]  # (heun_steps' step, an ulp from dt)
+    for r in range(n):
+        dtw[r] = w[r] * step
+        fixed[r] = air[r] * t_amb + b0[r]
+
+
+@numba.njit(**_NJIT)
+def _span_finish(dt, m, offsets, plate, air, gp, t_amb, sums, integral_row, n):
+    """The span's books (kernels._heun_books), its temperature integral added to
+    ``integral_row`` and its quadrature of ``s^2``: ``(lost, gained, w2)``."""
+    a_s, a_1, g_s, g_1 = _books(air, gp, sums, n)
+    plates, squares = 0.0, 0.0
+    for k in range(m):
+        plates += plate[k] + plate[k + 1]
+        squares += offsets[k] ** 2 + offsets[k + 1] ** 2
+    for r in range(n):
+        integral_row[r] += 0.5 * dt * sums[r]
+    step = offsets[1] - offsets[0]
+    lost = 0.5 * step * (a_s - 2 * m * t_amb * a_1)
+    gained = 0.5 * step * (g_1 * plates - g_s)
+    return lost, gained, 0.5 * dt * squares
+
+
 class CompiledHeun:
     """``heun_steps`` (same arguments, same results to rounding) for the operators of one
-    CSR matrix ``K``: the fast set's of a macro step."""
+    CSR matrix ``K``; :meth:`span`, the multirate fast set's steps between two events."""
 
     def __init__(self, K: sp.csr_array):
+        size = K.shape[0]
         self.csr = (K.indptr.astype(np.int64), K.indices.astype(np.int64), K.data.astype(float))
-        self.scratch = np.empty((5, K.shape[0]))  # sums, before, k1, k2, the record's start
-        self.dtw = np.empty(K.shape[0])
+        self.scratch = np.empty((5, size))  # sums, before, k1, k2, the record's start
+        self.dtw, self.fixed = np.empty(size), np.empty(size)
+        self.offsets = self.plate = np.empty(0)
 
     def __call__(
         self,
@@ -399,20 +431,52 @@ class CompiledHeun:
         dt = float(offsets[1] - offsets[0])
         poly = op.lin is not None and op.quad is not None
         dtw = np.multiply(op.w[:n], dt, out=self.dtw[:n])
-        ops = (
-            *self.csr,
-            dtw,
-            op.diag,
-            op.gp,
-            op.fixed,
-            op.lin if poly else _F,
-            op.quad if poly else _F,
-        )
+        lin, quad = (op.lin, op.quad) if poly else (_F, _F)
+        ops = (*self.csr, dtw, op.diag, op.gp, op.fixed, lin, quad)
+        sums = self._steps(m, offsets, plate, t_ref, ops, T, n, rec, record, printing)
+        a_s, a_1, g_s, g_1 = _books(op.air, op.gp, sums, n)
+        lost = 0.5 * dt * (a_s - 2 * m * op.t_amb * a_1)
+        gained = 0.5 * dt * (g_1 * float(plate[:-1].sum() + plate[1:].sum()) - g_s)
+        return lost, gained, sums.copy()
+
+    def span(
+        self,
+        op: Operator,
+        T: np.ndarray,
+        s_first: float,
+        dt: float,
+        m: int,
+        t_ref: float,
+        record: ElementRecord | None,
+        integral_row: np.ndarray,
+        plate_temperature: float,
+    ) -> tuple[float, float, float] | None:
+        """``m`` steps of ``dt`` from ``t_ref + s_first``, the plate at ``plate_temperature``
+        and ``op.fixed`` the forcing's constant part *without* air (what air adds,
+        ``op.air * op.t_amb``, is added here); the temperature integral added to
+        ``integral_row``. Returns ``(lost, gained, w2)`` (see ``_FastSet.run``), None where
+        only :func:`heun_steps` can take them."""
+        rec = _record_args(record)
+        if rec is None or op.lin is None or op.quad is None:
+            return None
+        n = op.n
+        if len(self.offsets) < m + 1:
+            self.offsets, self.plate = np.empty(2 * m + 2), np.empty(2 * m + 2)
+        offsets, plate, dtw, fixed = self.offsets, self.plate, self.dtw, self.fixed
+        arrays = (op.w, op.air, op.fixed, op.t_amb, n, offsets, plate, dtw, fixed)
+        _span_setup(float(s_first), float(dt), m, float(plate_temperature), *arrays)
+        ops = (*self.csr, dtw, op.diag, op.gp, fixed, op.lin, op.quad)
+        sums = self._steps(m, offsets, plate, t_ref, ops, T, n, rec, record, True)
+        return _span_finish(dt, m, offsets, plate, op.air, op.gp, op.t_amb, sums, integral_row, n)
+
+    def _steps(self, m, offsets, plate, t_ref, ops, T, n, rec, record, printing) -> np.ndarray:  # noqa: ANN001
+        """Run :func:`_steps` to the end, the record steps it leaves taken by
+        :func:`record_step` (or the record's own code); returns the sum of ``T + T*``."""
         scratch = tuple(self.scratch[:, :n])  # (sums zeroed by _steps)
         i = 0
         while i < m:
             i = _steps(i, m, offsets, plate, float(t_ref), ops, T, n, scratch, RECORD_STRIDE, rec)
-            if i < m:  # this record step by the records' own code
+            if i < m:
                 first = i - i % RECORD_STRIDE
                 span = float(offsets[i + 1] - offsets[first])
                 assert record is not None
@@ -422,10 +486,7 @@ class CompiledHeun:
                 i += 1
                 rec = _record_args(record)
                 assert rec is not None  # (the kind of record does not change within a run)
-        a_s, a_1, g_s, g_1 = _books(op.air, op.gp, scratch[0], n)
-        lost = 0.5 * dt * (a_s - 2 * m * op.t_amb * a_1)
-        gained = 0.5 * dt * (g_1 * float(plate[:-1].sum() + plate[1:].sum()) - g_s)
-        return lost, gained, scratch[0].copy()
+        return scratch[0]
 
 
 RECORD_KERNELS.step = record_step
