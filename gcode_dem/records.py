@@ -181,11 +181,13 @@ class FollowedRows:
         self._p_indptr = np.zeros(1, np.int64)
 
     def __setstate__(self, state: dict) -> None:
-        # (a pickle or deep copy holds the float rows apart from their block: views again)
+        # (a pickle or deep copy holds the float rows apart from their block: views of a
+        # block again, built here, so a checkpoint written without one loads too)
         self.__dict__.update(state)
+        floats = [name for name in self.names if name != "_above"]
+        self.block = np.zeros((len(floats), self.capacity if self.arr else 0))
         if self.arr:
-            floats = [name for name in self.names if name != "_above"]
-            for name, row in zip(floats, self.block, strict=True):
+            for row, name in zip(self.block, floats, strict=True):
                 row[:] = self.arr[name]
                 self.arr[name] = row
 
