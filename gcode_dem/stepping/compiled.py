@@ -28,7 +28,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..records import PRUNE_EVERY, ContactRecord, ElementRecord
-from .kernels import RECORD_STRIDE, Operator, heun_steps
+from .kernels import RECORD_STRIDE, Operator, _heun_books, heun_steps
 
 _NJIT = {"cache": True, "nogil": True, "boundscheck": False, "error_model": "numpy"}
 #: The followed rows' float block, in FollowedRows' order (what _contact_step reads).
@@ -434,9 +434,7 @@ class CompiledHeun:
         lin, quad = (op.lin, op.quad) if poly else (_F, _F)
         ops = (*self.csr, dtw, op.diag, op.gp, op.fixed, lin, quad)
         sums = self._steps(m, offsets, plate, t_ref, ops, T, n, rec, record, printing)
-        a_s, a_1, g_s, g_1 = _books(op.air, op.gp, sums, n)
-        lost = 0.5 * dt * (a_s - 2 * m * op.t_amb * a_1)
-        gained = 0.5 * dt * (g_1 * float(plate[:-1].sum() + plate[1:].sum()) - g_s)
+        lost, gained = _heun_books(dt, m, op.air[:n], op.gp[:n], sums, plate, op.t_amb)
         return lost, gained, sums.copy()
 
     def span(
