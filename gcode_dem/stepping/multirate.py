@@ -340,15 +340,22 @@ class _Multirate:
         return out
 
     # ------------------------------------------------------------------ slow set
-    def cg_solver(self, na: int, slow: np.ndarray) -> Callable:
+    def cg_solver(self, na: int, slow: np.ndarray, to_fast: np.ndarray | None = None) -> Callable:
         """Solver of ``(C/h + L/2) x = b`` on the slow rows of the first ``na`` elements.
 
-        Fast rows are held at 0 (their values enter the right-hand side instead).
+        Fast rows are held at 0 (their values enter the right-hand side instead);
+        ``to_fast`` is each slow row's conductance to fast elements, W/K (none by default).
         """
         fast_rows = np.flatnonzero(~slow)  # few: index them rather than mask everything
-        # -K/2 summed over the free rows (symmetric: a product with their indicator), the
-        # part of the matrix's column sums that does not change with the step
-        k_sums = self.k_product(na, np.ones(na), slow) * -0.5
+        # -K/2 summed over the slow columns (symmetric: over the slow row's contacts to slow
+        # elements), the part of the matrix's column sums that does not change with the
+        # step: its contacts to deposited elements are its diagonal less air and plate
+        # (to rounding: only the residual's correction uses it; a product over the part
+        # before)
+        st = self.st
+        k_sums = -0.5 * (st.diag[:na] - st.gp[:na] - st.air(na))
+        if to_fast is not None:
+            k_sums += 0.5 * to_fast
 
         def solve(h: float, rhs: np.ndarray, guess: np.ndarray) -> np.ndarray:
             coef = self.capacity[:na] / h + 0.5 * self.st.diag[:na]
@@ -455,7 +462,7 @@ class _Multirate:
         at_t0 = T[:na0].copy()
         rate, curvature = self._prediction(at_t0, t0)
         fs.record_events(t0, t1)  # deposit this step's elements (global state)
-        solver = self.cg_solver(na0, slow)
+        solver = self.cg_solver(na0, slow, np.bincount(fs.fs_col, fs.fs_val, minlength=na0))
         sub = self.record.take(fs.index) if self.record is not None else None
         energy0 = (self.st.lost_air, self.st.from_plate)
         # first guesses of the slow solves: the predicted trajectory at the two stages
