@@ -123,3 +123,19 @@ def test_followed_rows_copied_keep_their_block(copy_of):
         assert again.arr[name][0] == -1.0
     # (the values kept, past the first row just set)
     assert np.array_equal(again.arr["_tif"][1:3], np.arange(1.0, 3.0) + 10 * names.index("_tif"))
+
+
+def test_without_numba_the_numpy_path_with_a_warning():
+    """numba is a dependency, but a platform without it still runs (numpy, warned)."""
+    code = (
+        "import sys, warnings\n"
+        "sys.modules['numba'] = None  # import numba raises ImportError\n"
+        "import gcode_dem as gd\n"
+        "with warnings.catch_warnings(record=True) as caught:\n"
+        "    warnings.simplefilter('always')\n"
+        "    ds = gd.simulate(gd.rectangle(2, 3, 5),"
+        " gd.Parameters(method='multirate', compiled_min_elements=0))\n"
+        "assert any('numba not usable' in str(w.message) for w in caught), caught\n"
+        "assert ds.attrs['energy_balance_relative_error'] < 1e-10\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)

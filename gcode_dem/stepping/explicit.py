@@ -48,7 +48,7 @@ def load_compiled(record: ElementRecord | None) -> Callable | None:
     steppers of parts of ``compiled_min_elements`` or more.)"""
     try:
         from .compiled import RECORD_KERNELS, CompiledHeun
-    except ImportError as err:  # pragma: no cover - numba is a dependency
+    except ImportError as err:  # (numba is a dependency: a platform without it)
         warnings.warn(f"numba not usable ({err}): stepping in numpy", stacklevel=2)
         return None
     if record is not None:  # (the cooldown's steps after the print use it too)
