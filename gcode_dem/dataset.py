@@ -48,9 +48,7 @@ class MemorySink:
     def __init__(self, shape: tuple[int, int] | None = None) -> None:
         self.times: list[float] = []
         self.plate: list[float] = []
-        # (zeros, not empty: calloc maps zero pages lazily, 14x faster to fill here than
-        # np.empty's first touch of 4 KB pages)
-        self._array = None if shape is None else np.zeros(shape)
+        self._array = None if shape is None else np.empty(shape)
         self._list: list[np.ndarray] = []
 
     def write(self, time: float, temperature: np.ndarray, plate_temperature: float) -> None:
