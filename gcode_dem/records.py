@@ -75,6 +75,10 @@ class ElementRecord:
         state["kernels"] = None  # (set again by the stepper that resumes)
         return state
 
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self.kernels = None  # (a record pickled before there were kernels has none)
+
     _ARRAYS = ("time_above_tg", "last_below_tg", "reheat_peak", "_above", "_running_min")
 
     def take(self, index: np.ndarray) -> ElementRecord:
