@@ -27,6 +27,7 @@ import numba
 import numpy as np
 import scipy.sparse as sp
 
+from ..bonds import HealingRate
 from ..records import PRUNE_EVERY, ContactRecord, ElementRecord
 from .kernels import RECORD_STRIDE, Operator, _heun_books, heun_steps
 
@@ -93,10 +94,16 @@ def _element_step(t0, dt, before, after, el, tg, tol, n):
 
 
 @numba.njit(**_NJIT)
+def _log_rate(t, rate):
+    """``ln(1 / t_rep(t))``, -inf below the threshold (HealingRate.with_log's order)."""
+    lowest, shift, ra, rb = rate
+    return ra + -rb / (max(t, lowest) + shift) if t >= lowest else -math.inf
+
+
+@numba.njit(**_NJIT)
 def _healing(t_a, r0, lr0, dt, rate):
     """``(ln rate, rate, dt times the rate's mean)``: HealingRate.with_log and bonds.log_mean."""
-    lowest, shift, ra, rb = rate
-    log_r = ra + -rb / (max(t_a, lowest) + shift) if t_a >= lowest else -math.inf
+    log_r = _log_rate(t_a, rate)
     r1 = math.exp(log_r)
     du = log_r - lr0
     mean = math.expm1(du)
@@ -219,7 +226,7 @@ def _activate(a, b, T, time, el, tg, ends, c_arr, thr, rate, rows, k):
     """ElementRecord.activate and ContactRecord.activate of elements ``a .. b-1`` whose
     contacts ``ends = (by_second, second_ptr, first, second, weight)`` are appended to the
     followed rows from row ``k`` (room checked by the caller)."""
-    el_min, el_above = el[0], el[2]
+    el_min, el_above = el
     by_second, second_ptr, first, second, weight = ends
     formed_time, cover, ever_above, followed, hot, time_above_full, integral_full = c_arr
     block, rows_above, rows_idx, row_of, p_ind, p_dat = rows
@@ -228,13 +235,12 @@ def _activate(a, b, T, time, el, tg, ends, c_arr, thr, rate, rows, k):
         el_above[j] = T[j] >= tg
         el_min[j] = T[j]
         hot[j] = T[j] >= thr
-    lowest, shift, ra, rb = rate
     for q in range(second_ptr[a], second_ptr[b]):
         c = by_second[q]
         fa, fb, w = first[c], second[c], weight[c]
         tif = T[fb] + w * (T[fa] - T[fb])
         above = tif >= thr
-        log_r = ra + -rb / (max(tif, lowest) + shift) if tif >= lowest else -math.inf
+        log_r = _log_rate(tif, rate)
         formed_time[c] = time
         cover[c] = T[fa]
         ever_above[c] = ever_above[c] or above
@@ -250,6 +256,11 @@ def _activate(a, b, T, time, el, tg, ends, c_arr, thr, rate, rows, k):
         )
         p_ind[2 * r], p_ind[2 * r + 1] = fa, fb
         p_dat[2 * r], p_dat[2 * r + 1] = w, 1.0 - w
+
+
+def _rate_args(rate: HealingRate) -> tuple[float, float, float, float]:
+    """The healing rate as :func:`_log_rate` takes it."""
+    return (rate.lowest, 0.0 if rate.model == "arrhenius" else rate.shift, rate.a, rate.b)
 
 
 def record_activate(
@@ -270,14 +281,12 @@ def record_activate(
         or rows.k + count > rows.capacity
     ):
         return False
-    rate = c.rate
-    shift = 0.0 if rate.model == "arrhenius" else rate.shift
     _activate(
         new.start,
         new.stop,
         temperature,
         float(time),
-        (record._running_min, record.reheat_peak, record._above),
+        (record._running_min, record._above),
         record.tg,
         (c._by_second, c._second_ptr, c.first, c.second, c.weight),
         (
@@ -288,9 +297,9 @@ def record_activate(
             c._hot_elements,
             c.time_above,
             c.integral,
-        ),  # fmt: skip
+        ),
         c.threshold,
-        (rate.lowest, shift, rate.a, rate.b),
+        _rate_args(c.rate),
         (
             rows.block,
             rows.arr["_above"],
@@ -298,16 +307,13 @@ def record_activate(
             rows.row_of,
             rows._p_indices,
             rows._p_data,
-        ),  # fmt: skip
+        ),
         rows.k,
     )
     rows.k += count
     c._activations += 1
     return True
 
-
-#: What a record calls instead of its own step and activate (ElementRecord.kernels).
-RECORD_KERNELS = SimpleNamespace(step=None, activate=record_activate)
 
 _F, _I, _B = np.zeros(0), np.zeros(0, np.int64), np.zeros(0, bool)
 _NO_EL = (_F, _F, _B, _F, _F)
@@ -338,8 +344,6 @@ def _record_args(record: ElementRecord | None) -> tuple | None:
     rows = c._rows
     if rows.k is None or c._dirty:  # rebuilt by the record's own code at its next step
         return ((True, True, False), el, el_s, _NO_CON, (0.0,) * 5, (0, 0))
-    rate = c.rate
-    shift = 0.0 if rate.model == "arrhenius" else rate.shift
     con = (
         c._element_ptr,
         c._of_element,
@@ -353,7 +357,7 @@ def _record_args(record: ElementRecord | None) -> tuple | None:
         c.last_below,
         c.ever_above,
     )
-    con_s = (c.threshold, rate.lowest, shift, rate.a, rate.b)
+    con_s = (c.threshold, *_rate_args(c.rate))
     return ((True, True, True), el, el_s, con, con_s, (c._h0, rows.k))
 
 
@@ -433,7 +437,7 @@ class CompiledHeun:
         dtw = np.multiply(op.w[:n], dt, out=self.dtw[:n])
         lin, quad = (op.lin, op.quad) if poly else (_F, _F)
         ops = (*self.csr, dtw, op.diag, op.gp, op.fixed, lin, quad)
-        sums = self._steps(m, offsets, plate, t_ref, ops, T, n, rec, record, printing)
+        sums = self._run_steps(m, offsets, plate, t_ref, ops, T, n, rec, record, printing)
         lost, gained = _heun_books(dt, m, op.air[:n], op.gp[:n], sums, plate, op.t_amb)
         return lost, gained, sums.copy()
 
@@ -464,10 +468,10 @@ class CompiledHeun:
         arrays = (op.w, op.air, op.fixed, op.t_amb, n, offsets, plate, dtw, fixed)
         _span_setup(float(s_first), float(dt), m, float(plate_temperature), *arrays)
         ops = (*self.csr, dtw, op.diag, op.gp, fixed, op.lin, op.quad)
-        sums = self._steps(m, offsets, plate, t_ref, ops, T, n, rec, record, True)
+        sums = self._run_steps(m, offsets, plate, t_ref, ops, T, n, rec, record, True)
         return _span_finish(dt, m, offsets, plate, op.air, op.gp, op.t_amb, sums, integral_row, n)
 
-    def _steps(self, m, offsets, plate, t_ref, ops, T, n, rec, record, printing) -> np.ndarray:  # noqa: ANN001
+    def _run_steps(self, m, offsets, plate, t_ref, ops, T, n, rec, record, printing) -> np.ndarray:  # noqa: ANN001
         """Run :func:`_steps` to the end, the record steps it leaves taken by
         :func:`record_step` (or the record's own code); returns the sum of ``T + T*``."""
         scratch = tuple(self.scratch[:, :n])  # (sums zeroed by _steps)
@@ -487,4 +491,5 @@ class CompiledHeun:
         return scratch[0]
 
 
-RECORD_KERNELS.step = record_step
+#: What a record calls instead of its own step and activate (ElementRecord.kernels).
+RECORD_KERNELS = SimpleNamespace(step=record_step, activate=record_activate)
