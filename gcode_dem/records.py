@@ -229,12 +229,17 @@ class FollowedRows:
             self.arr[name][rows[have]] = state[name][have]
         return have
 
-    def reset(self, ids: np.ndarray, state: dict[str, np.ndarray]) -> None:
-        """Rows for contacts ``ids`` alone, with ``state``."""
+    def reset(self, ids: np.ndarray, state: dict[str, np.ndarray] | object) -> None:
+        """Rows for contacts ``ids`` alone, with ``state`` (as :meth:`_put_rows` takes it)."""
         if self.k is not None:
             self.row_of[self.arr["idx"][: self.k]] = -1
-        self.arr = {}
-        self._allocate(max(2 * len(ids), 1024))
+        need = max(2 * len(ids), 1024)
+        self.k = None
+        # the arrays kept where they are large enough (fresh ones cost their page faults
+        # at every rebuild) and not more than 4x so
+        if not (self.arr and need // 2 <= self.capacity <= 4 * need):
+            self.arr = {}
+            self._allocate(need)
         self._put_rows(0, ids, state)
         self.k = len(ids)
 
@@ -272,17 +277,25 @@ class FollowedRows:
             self._p_data[: 2 * k] = old_data[: 2 * k]
         self.capacity = capacity
 
-    def _put_rows(self, at: int, ids: np.ndarray, state: dict[str, np.ndarray]) -> None:
+    def _put_rows(self, at: int, ids: np.ndarray, state: dict[str, np.ndarray] | object) -> None:
+        """Rows ``at ..`` for contacts ``ids``, their state from ``state`` (a dict of
+        arrays for ``ids``) or gathered from the full arrays of ``state`` (an owner)."""
         k = len(ids)
         rows = slice(at, at + k)
         a = self.arr
         a["idx"][rows] = ids
         self.row_of[ids] = np.arange(at, at + k)
         for name in self.names:
-            a[name][rows] = state[name]
+            if isinstance(state, dict):
+                a[name][rows] = state[name]
+            else:
+                np.take(getattr(state, name), ids, out=a[name][rows], mode="clip")
+        # (np.take into the rows, unbuffered: ids are valid contacts; a third of the time
+        # of indexing and copying)
         p = slice(2 * at, 2 * (at + k))
-        self._p_indices[p] = self.pair_elements[ids].ravel()
-        self._p_data[p] = self.pair_weights[ids].ravel()
+        pairs = (self._p_indices[p].reshape(k, 2), self._p_data[p].reshape(k, 2))
+        np.take(self.pair_elements, ids, axis=0, out=pairs[0], mode="clip")
+        np.take(self.pair_weights, ids, axis=0, out=pairs[1], mode="clip")
 
 
 #: Per-contact arrays outside the followed rows' state that a sub-record carries.
@@ -399,7 +412,7 @@ class ContactRecord:
         healing = self.integral[idx] < 1.0
         idx = idx[np.argsort(healing, kind="stable")]
         self._h0 = len(idx) - int(healing.sum())
-        self._rows.reset(idx, {name: getattr(self, name)[idx] for name in self._STATE})
+        self._rows.reset(idx, self)
         self._dirty = False
 
     def activate(self, new: slice, temperature: np.ndarray, time: float) -> None:
