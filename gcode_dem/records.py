@@ -33,9 +33,10 @@ except ImportError:  # pragma: no cover - other scipy layouts
 #: A rise smaller than this above an element's running minimum is round-off, not reheating, K.
 REHEAT_TOLERANCE = 1e-6
 #: Finished contacts leave the followed set at every this many depositions, and at every
-#: this many write-backs of a sub-record (multirate's macro steps).
+#: this many write-backs of a sub-record (multirate's macro steps: 16 s at 0.25 s; every
+#: 4 s the rebuilds cost the 48,000-element block 0.3 s more than the rows they drop).
 PRUNE_EVERY = 64
-PRUNE_EVERY_PUTS = 16
+PRUNE_EVERY_PUTS = 64
 
 
 class ElementRecord:
