@@ -38,11 +38,22 @@ if TYPE_CHECKING:
     import xarray as xr
 
 
+#: A frames array this large (bytes) has its pages touched on the second core while the
+#: run fills it from the start (a fresh page costs ~9 us on first write here: 1.06 s of the
+#: 24,500-element block's stepping in memory was that).
+PREFAULT_BYTES = 64 * 2**20
+#: Rows the prefault thread touches at a time.
+PREFAULT_ROWS = 16
+
+
 class MemorySink:
     """Collects frames in memory (see :class:`gcode_dem.stepping.FrameSink`).
 
     Given ``shape = (frames, elements)``, frames go into one array allocated once (no
-    copy when the Dataset is assembled); else into a list.
+    copy when the Dataset is assembled); else into a list. A large array's pages are
+    touched by a thread from its end backwards while frames fill it from its start: the
+    thread claims a few rows at a time beyond the last written one, and a frame that
+    reaches a claimed row waits for it (only where the two meet).
     """
 
     def __init__(self, shape: tuple[int, int] | None = None) -> None:
@@ -50,19 +61,45 @@ class MemorySink:
         self.plate: list[float] = []
         self._array = None if shape is None else np.empty(shape)
         self._list: list[np.ndarray] = []
+        self._turn = threading.Condition()
+        self._claim: tuple[int, int] | None = None  # rows the thread is zeroing
+        self._prefault: threading.Thread | None = None
+        if self._array is not None and self._array.nbytes >= PREFAULT_BYTES:
+            self._prefault = threading.Thread(target=self._touch, daemon=True)
+            self._prefault.start()
+
+    def _touch(self) -> None:
+        """Zero the array's rows from the end back to the last one written (numpy lets go
+        of the GIL while it fills)."""
+        assert self._array is not None
+        stop = len(self._array)
+        while True:
+            with self._turn:
+                start = max(stop - PREFAULT_ROWS, len(self.times))
+                self._claim = (start, stop) if start < stop else None
+                self._turn.notify_all()
+                if self._claim is None:
+                    return
+            self._array[start:stop] = 0.0
+            stop = start
 
     def write(self, time: float, temperature: np.ndarray, plate_temperature: float) -> None:
-        k = len(self.times)
-        if self._array is not None and k < len(self._array):
-            self._array[k] = temperature
-        else:
-            self._list.append(np.array(temperature, dtype=np.float64))
-        self.times.append(time)
-        self.plate.append(plate_temperature)
+        with self._turn:
+            k = len(self.times)
+            while self._claim is not None and self._claim[0] <= k < self._claim[1]:
+                self._turn.wait()
+            if self._array is not None and k < len(self._array):
+                self._array[k] = temperature
+            else:
+                self._list.append(np.array(temperature, dtype=np.float64))
+            self.times.append(time)
+            self.plate.append(plate_temperature)
 
     @property
     def frames(self) -> np.ndarray:
         """The frames written, shape (frames, elements)."""
+        if self._prefault is not None:
+            self._prefault.join()
         if self._array is None:
             return np.array(self._list) if self._list else np.empty((0, 0))
         head = self._array[: min(len(self.times), len(self._array))]

@@ -29,6 +29,44 @@ def test_round_trip_is_exact(tmp_path):
     back.close()
 
 
+@pytest.mark.parametrize("written", [0, 1, 37, 64, 70])
+def test_memory_sink_touching_its_pages_never_loses_a_frame(monkeypatch, written):
+    """The thread that touches a large frames array's pages from its end zeroes no row a
+    frame was written to, wherever they meet (both slowed down to meet mid-array); frames
+    beyond the array's rows go to the list."""
+    import time
+
+    from gcode_dem import dataset
+
+    monkeypatch.setattr(dataset, "PREFAULT_BYTES", 0)
+    monkeypatch.setattr(dataset, "PREFAULT_ROWS", 3)
+    zeroed = []
+
+    class Slow(np.ndarray):
+        def __setitem__(self, key, value):
+            if isinstance(key, slice):  # (the thread's fills)
+                time.sleep(0.002)
+                zeroed.append(key)
+            super().__setitem__(key, value)
+
+    class SlowSink(dataset.MemorySink):
+        def _touch(self):
+            self._array = self._array.view(Slow)
+            super()._touch()
+
+    rows = np.random.default_rng(written).random((written, 50)) + 1.0
+    sink = SlowSink((64, 50))
+    for k in range(written):
+        time.sleep(0.0005)
+        sink.write(float(k), rows[k], 300.0)
+    frames = np.asarray(sink.frames)
+    assert sink._prefault is not None and not sink._prefault.is_alive()
+    np.testing.assert_array_equal(frames, rows.reshape(written, 50))
+    assert sink.times == [float(k) for k in range(written)]
+    if 0 < written < 64:  # (they met: the thread stopped short of the start)
+        assert min(key.start for key in zeroed) > 0
+
+
 def test_dataset_contract():
     ds = gd.simulate(
         gd.rectangle(2, 2, 2, gd.Parameters(cooldown=5.0)), gd.Parameters(cooldown=5.0)
