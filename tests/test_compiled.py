@@ -60,17 +60,43 @@ def counted(monkeypatch):
     return calls
 
 
-def test_compiled_fast_set_gives_numpys_results(counted):
+@pytest.fixture
+def passes(monkeypatch):
+    """Why each call of the compiled fast-set pass returned (done, or an activation or a
+    record step left to the records' own code)."""
+    codes = {compiled._DONE: 0, compiled._ACTIVATE: 0, compiled._RECORD: 0}
+    inner = compiled._fast_run
+
+    def fast_run(*args):  # noqa: ANN002, ANN202
+        code = inner(*args)
+        codes[code] += 1
+        return code
+
+    monkeypatch.setattr(compiled, "_fast_run", fast_run)
+    return codes
+
+
+def test_compiled_fast_set_gives_numpys_results(passes):
     """Six layers: later layers reheat earlier elements above Tg, which brings their
-    contacts back (the records' own code takes those steps), and the rest compiled."""
+    contacts back (the records' own code takes those record steps), and the rest
+    compiled, a macro step's fast set in one pass."""
     a, b = _both(gd.rectangle(6, 8, 8))
     _assert_same(a, b)
-    assert counted["steps"] > 100 and 0 < counted["left"] < counted["steps"]
+    done, left = passes[compiled._DONE], passes[compiled._RECORD]
+    assert done > 10 and 0 < left
     for ds in (a, b):
         assert ds.attrs["energy_balance_relative_error"] < 1e-10
     assert a.attrs["energy_balance_relative_error"] == pytest.approx(
         b.attrs["energy_balance_relative_error"], abs=1e-12
     )
+
+
+def test_compiled_fast_set_leaves_activations_to_the_records(passes):
+    """Macro steps of 0.6 s hold more depositions than the sub-record takes between two
+    prunings of its followed rows: those activations are the records' own code."""
+    a, b = _both(gd.rectangle(6, 8, 8), multirate_step=0.6)
+    _assert_same(a, b)
+    assert 0 < passes[compiled._ACTIVATE] < passes[compiled._DONE] + passes[compiled._RECORD]
 
 
 def test_compiled_explicit_method_gives_numpys_results(counted):

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from types import SimpleNamespace
+from typing import Any
 
 import numba
 import numpy as np
@@ -29,6 +30,7 @@ import scipy.sparse as sp
 
 from ..bonds import HealingRate
 from ..records import PRUNE_EVERY, ContactRecord, ElementRecord
+from .events import EVENT_RESOLUTION
 from .kernels import RECORD_STRIDE, Operator, _heun_books, heun_steps
 
 _NJIT = {"cache": True, "nogil": True, "boundscheck": False, "error_model": "numpy"}
@@ -407,6 +409,159 @@ def _span_finish(dt, m, offsets, plate, air, gp, t_amb, sums, integral_row, n):
     return lost, gained, 0.5 * dt * squares
 
 
+#: Why :func:`_fast_run` stopped: done, or an activation or a record step that only the
+#: records' own code can take (its Python driver takes it and calls it again).
+_DONE, _ACTIVATE, _RECORD = 0, 1, 2
+#: :func:`_fast_run`'s ``state``: where it is and what the activations need to know.
+_PHASE, _BOUND, _EVENT, _N_ACT, _STEP, _FRAMES, _STEPS, _FAILED = range(8)
+_ROWS_K, _ACTIVATIONS, _HAS_RECORD, _HAS_CONTACTS, _ROWS_FIXED, _CAPACITY = range(8, 14)
+
+
+@numba.njit(**_NJIT)
+def _activate_event(lo, hi, T, time, state, act):
+    """The record's activation of the elements ``lo .. hi-1`` (ElementRecord.activate and
+    record_activate, in their order); False where only the records' code can take it."""
+    el2, tg, ends, c_arr, thr, rate, rows = act
+    el_min, el_above = el2
+    if not state[_HAS_CONTACTS]:
+        for j in range(lo, hi):
+            el_above[j] = T[j] >= tg
+            el_min[j] = T[j]
+        return True
+    second_ptr, hot = ends[1], c_arr[4]
+    count = second_ptr[hi] - second_ptr[lo]
+    if count == 0:
+        for j in range(lo, hi):
+            el_above[j] = T[j] >= tg
+            el_min[j] = T[j]
+            hot[j] = T[j] >= thr
+        return True
+    k = state[_ROWS_K]
+    if (
+        not state[_ROWS_FIXED]
+        or (state[_ACTIVATIONS] + 1) % PRUNE_EVERY == 0
+        or k + count > state[_CAPACITY]
+    ):
+        return False
+    _activate(lo, hi, T, time, el2, tg, ends, c_arr, thr, rate, rows, k)
+    state[_ROWS_K] = k + count
+    state[_ACTIVATIONS] += 1
+    return True
+
+
+@numba.njit(**_NJIT)
+def _fast_run(state, books, bounds, times, events, news, frames, csr, arrays, tf, integral, work, rec, act):
+    """multirate's fast-set pass (``_FastSet.run`` while printing): for each span between
+    two bounds its depositions, its frame, its Heun steps and records, its books, from
+    where ``state`` says; returns :data:`_DONE` or why it stopped."""
+    t0, t_mid, eps, dt_fine, t_amb, plate_c = times
+    ev_time, ev_lo, ev_hi, ev_ptr, ends, ev_diag, ev_air = events
+    dep_temp, inv_c, gp_new, frame_times = news
+    wf, diag_f, gp_f, air_f, b0, b1, b2 = arrays
+    offsets, plate, dtw, fixed, scratch, stride = work
+    while state[_BOUND] < len(bounds) - 1:
+        j = state[_BOUND]
+        s0, s1 = bounds[j], bounds[j + 1]
+        n_sub = max(1, math.ceil((s1 - s0) / dt_fine * (1 - 1e-12)))
+        dt = (s1 - s0) / n_sub
+        if state[_PHASE] == 0:  # the span's depositions, frame and set-up
+            while state[_EVENT] < len(ev_time) and ev_time[state[_EVENT]] <= s0 + eps:
+                e = state[_EVENT]
+                lo, hi = ev_lo[e], ev_hi[e]
+                for r in range(lo, hi):
+                    tf[r], wf[r], gp_f[r] = dep_temp[r], inv_c[r], gp_new[r]
+                for q in range(ev_ptr[e], ev_ptr[e + 1]):
+                    diag_f[ends[q]], air_f[ends[q]] = ev_diag[q], ev_air[q]
+                state[_EVENT], state[_N_ACT] = e + 1, hi
+                if state[_HAS_RECORD] and not _activate_event(lo, hi, tf, s0, state, act):
+                    state[_FAILED] = e
+                    return _ACTIVATE
+            nf = state[_FRAMES]
+            if nf < len(frame_times) and abs(frame_times[nf] - s0) <= eps:
+                frames[nf, :] = tf
+                state[_FRAMES] = nf + 1
+            state[_STEPS] += n_sub
+            n = state[_N_ACT]
+            _span_setup(s0 - t0, dt, n_sub, plate_c, wf, air_f, b0, t_amb, n, offsets, plate, dtw, fixed)
+            state[_PHASE], state[_STEP] = 1, 0
+        n = state[_N_ACT]
+        ops = (csr[0], csr[1], csr[2], dtw, diag_f, gp_f, fixed, b1, b2)
+        sc = (scratch[0, :n], scratch[1, :n], scratch[2, :n], scratch[3, :n], scratch[4, :n])
+        rec_k = (rec[0], rec[1], rec[2], rec[3], rec[4], (rec[5][0], state[_ROWS_K]))
+        i = _steps(state[_STEP], n_sub, offsets, plate, t0, ops, tf, n, sc, stride, rec_k)
+        if i < n_sub:
+            state[_STEP] = i
+            return _RECORD
+        row = integral[1] if s0 >= t_mid - eps else integral[0]
+        lost, gained, w2 = _span_finish(dt, n_sub, offsets, plate, air_f, gp_f, t_amb, sc[0], row, n)
+        books[0] += lost
+        books[1] += gained
+        books[2] += w2
+        state[_PHASE], state[_BOUND] = 0, j + 1
+    return _DONE
+
+
+def _flat_events(events: list) -> tuple[np.ndarray, ...]:
+    """``_FastSet.events`` as :func:`_fast_run` takes them: times, the new elements'
+    ``lo, hi``, and the changed elements with their conductances and air, in one array each
+    (``ptr`` delimits each event's)."""
+    ends = [np.asarray(e[2], np.int64) for e in events]
+    return (
+        np.array([e[0] for e in events], float),
+        np.array([e[1].start for e in events], np.int64),
+        np.array([e[1].stop for e in events], np.int64),
+        np.concatenate([[0], np.cumsum([len(x) for x in ends], dtype=np.int64)]),
+        np.concatenate([_I, *ends]),
+        np.concatenate([_F, *(np.asarray(e[3], float) for e in events)]),
+        np.concatenate([_F, *(np.asarray(e[4], float) for e in events)]),
+    )
+
+
+_NO_ENDS = (_I, np.zeros(1, np.int64), _I, _I, _F)
+_NO_C_ARR = (_F, _F, _B, _B, _B, _F, _F)
+_NO_ROWS = (np.zeros((6, 0)), _B, _I, _I, _I, _F)
+
+
+def _activation_args(record: ElementRecord | None, state: np.ndarray) -> tuple:
+    """A record's activation as :func:`_activate_event` takes it, its flags and counts in
+    ``state``."""
+    state[_HAS_RECORD] = record is not None
+    c = None if record is None else record.contacts
+    state[_HAS_CONTACTS] = c is not None
+    if record is None:
+        return ((_F, _B), 0.0, _NO_ENDS, _NO_C_ARR, 0.0, (0.0,) * 4, _NO_ROWS)
+    el2 = (record._running_min, record._above)
+    if c is None:
+        return (el2, record.tg, _NO_ENDS, _NO_C_ARR, 0.0, (0.0,) * 4, _NO_ROWS)
+    rows = c._rows
+    state[_ROWS_FIXED] = not c._dirty and rows.k is not None
+    state[_ROWS_K] = rows.k or 0
+    state[_ACTIVATIONS] = c._activations
+    state[_CAPACITY] = rows.capacity
+    arrays = (
+        (rows.block, rows.arr["_above"], rows.arr["idx"], rows.row_of, rows._p_indices, rows._p_data)
+        if state[_ROWS_FIXED]
+        else _NO_ROWS
+    )
+    return (
+        el2,
+        record.tg,
+        (c._by_second, c._second_ptr, c.first, c.second, c.weight),
+        (
+            c.formed_time,
+            c.cover_temperature,
+            c.ever_above,
+            c._followed,
+            c._hot_elements,
+            c.time_above,
+            c.integral,
+        ),
+        c.threshold,
+        _rate_args(c.rate),
+        arrays,
+    )
+
+
 class CompiledHeun:
     """``heun_steps`` (same arguments, same results to rounding) for the operators of one
     CSR matrix ``K``; :meth:`span`, the multirate fast set's steps between two events."""
@@ -470,6 +625,70 @@ class CompiledHeun:
         ops = (*self.csr, dtw, op.diag, op.gp, fixed, op.lin, op.quad)
         sums = self._run_steps(m, offsets, plate, t_ref, ops, T, n, rec, record, True)
         return _span_finish(dt, m, offsets, plate, op.air, op.gp, op.t_amb, sums, integral_row, n)
+
+    def fast_pass(
+        self,
+        fs: Any,
+        t0: float,
+        t_mid: float,
+        bounds: np.ndarray,
+        tf: np.ndarray,
+        arrays: tuple[np.ndarray, ...],
+        integral: np.ndarray,
+        sub: ElementRecord | None,
+        frame_times: np.ndarray,
+    ) -> tuple[float, int, list[np.ndarray]] | None:
+        """The loop of ``_FastSet.run`` (``fs``) while printing, in one compiled pass that
+        stops only for what the records' own code takes: ``(w2, steps, frames)``, the
+        owner's energy books updated; None where only that loop can take it. ``arrays``:
+        the fast set's ``w, diag, gp, air`` and its slow neighbours' forcing ``b0, b1, b2``."""
+        rec = _record_args(sub)
+        if rec is None:
+            return None
+        o, t0 = fs.owner, float(t0)
+        events = _flat_events(fs.events)
+        widest = int(np.ceil(np.diff(bounds) / o.dt_fine).max(initial=1.0)) + 2
+        if len(self.offsets) < widest + 1:
+            self.offsets, self.plate = np.empty(2 * widest + 2), np.empty(2 * widest + 2)
+        index = fs.index
+        news = (o.dep_temp[index], o.inv_c[index], o.st.gp[index], frame_times)
+        frames = np.empty((len(frame_times), fs.m))
+        state = np.zeros(14, np.int64)
+        state[_N_ACT] = fs.n_old
+        books = np.array([o.st.lost_air, o.st.from_plate, 0.0])
+        plate_c = float(o.params.plate_temperature)
+        times = (t0, float(t_mid), EVENT_RESOLUTION, float(o.dt_fine), float(o.t_amb), plate_c)
+        work = (self.offsets, self.plate, self.dtw, self.fixed, self.scratch, RECORD_STRIDE)
+        while True:
+            act = _activation_args(sub, state)
+            code = _fast_run(
+                state, books, bounds, times, events, news, frames, self.csr, arrays, tf,
+                integral, work, rec, act,
+            )  # fmt: skip
+            if sub is not None and sub.contacts is not None and state[_ROWS_FIXED]:
+                sub.contacts._rows.k = int(state[_ROWS_K])
+                sub.contacts._activations = int(state[_ACTIVATIONS])
+            if code == _DONE:
+                break
+            if code == _ACTIVATE:
+                assert sub is not None
+                e = int(state[_FAILED])
+                new = slice(int(events[1][e]), int(events[2][e]))
+                sub.activate(new, tf, float(bounds[state[_BOUND]]))
+            else:  # a record step only the record's code takes (as _run_steps does)
+                assert sub is not None
+                i, n = int(state[_STEP]), int(state[_N_ACT])
+                first = i - i % RECORD_STRIDE
+                span = float(self.offsets[i + 1] - self.offsets[first])
+                t_first = t0 + self.offsets[first]
+                before, after = self.scratch[4, :n], tf[:n]
+                if not record_step(sub, t_first, span, before, after):
+                    sub.step(t_first, span, before, after, printing=True)
+                state[_STEP] = i + 1
+            rec = _record_args(sub)
+            assert rec is not None  # (the kind of record does not change within a run)
+        o.st.lost_air, o.st.from_plate = float(books[0]), float(books[1])
+        return float(books[2]), int(state[_STEPS]), list(frames[: state[_FRAMES]])
 
     def _run_steps(self, m, offsets, plate, t_ref, ops, T, n, rec, record, printing) -> np.ndarray:  # noqa: ANN001
         """Run :func:`_steps` to the end, the record steps it leaves taken by

@@ -168,6 +168,7 @@ class _FastSet:
         self.add_ff = product_adder(k_ff)
         self.heun = heun_steps if o.compiled is None else o.compiled(k_ff)
         self.span = getattr(self.heun, "span", None)
+        self.fast_pass = getattr(self.heun, "fast_pass", None)
         across = ~inside & (rows.col < na0)  # contacts to the slow set, all formed by t0
         self.fs_row, self.fs_col, self.fs_val = rows.row[across], rows.col[across], rows.val[across]
         self.n_old = int(np.searchsorted(index, na0))  # already deposited
@@ -219,6 +220,11 @@ class _FastSet:
         event_times = [e[0] for e in self.events]
         frame_times = np.empty(0) if frame_times is None else frame_times
         bounds = merge_times(np.concatenate([[t0, t_mid, t1], event_times, frame_times]))
+        if printing and self.fast_pass is not None:  # (compiled: the loop below in one pass)
+            arrays = (wf, diag_f, gp_f, air_f, b0, b1, b2)
+            got = self.fast_pass(self, t0, t_mid, bounds, tf, arrays, integral, sub, frame_times)
+            if got is not None:
+                return _Pass(tf, integral, *got)
         frames: list[np.ndarray] = []
         n_act, w2, steps, k_event = self.n_old, 0.0, 0, 0
         plate_c = o.params.plate_temperature
