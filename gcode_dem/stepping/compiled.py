@@ -450,7 +450,9 @@ def _activate_event(lo, hi, T, time, state, act):
 
 
 @numba.njit(**_NJIT)
-def _fast_run(state, books, bounds, times, events, news, frames, csr, arrays, tf, integral, work, rec, act):
+def _fast_run(
+    state, books, bounds, times, events, news, frames, csr, arrays, tf, integral, work, rec, act
+):
     """multirate's fast-set pass (``_FastSet.run`` while printing): for each span between
     two bounds its depositions, its frame, its Heun steps and records, its books, from
     where ``state`` says; returns :data:`_DONE` or why it stopped."""
@@ -482,7 +484,9 @@ def _fast_run(state, books, bounds, times, events, news, frames, csr, arrays, tf
                 state[_FRAMES] = nf + 1
             state[_STEPS] += n_sub
             n = state[_N_ACT]
-            _span_setup(s0 - t0, dt, n_sub, plate_c, wf, air_f, b0, t_amb, n, offsets, plate, dtw, fixed)
+            _span_setup(
+                s0 - t0, dt, n_sub, plate_c, wf, air_f, b0, t_amb, n, offsets, plate, dtw, fixed
+            )
             state[_PHASE], state[_STEP] = 1, 0
         n = state[_N_ACT]
         ops = (csr[0], csr[1], csr[2], dtw, diag_f, gp_f, fixed, b1, b2)
@@ -493,7 +497,9 @@ def _fast_run(state, books, bounds, times, events, news, frames, csr, arrays, tf
             state[_STEP] = i
             return _RECORD
         row = integral[1] if s0 >= t_mid - eps else integral[0]
-        lost, gained, w2 = _span_finish(dt, n_sub, offsets, plate, air_f, gp_f, t_amb, sc[0], row, n)
+        lost, gained, w2 = _span_finish(
+            dt, n_sub, offsets, plate, air_f, gp_f, t_amb, sc[0], row, n
+        )
         books[0] += lost
         books[1] += gained
         books[2] += w2
@@ -539,7 +545,14 @@ def _activation_args(record: ElementRecord | None, state: np.ndarray) -> tuple:
     state[_ACTIVATIONS] = c._activations
     state[_CAPACITY] = rows.capacity
     arrays = (
-        (rows.block, rows.arr["_above"], rows.arr["idx"], rows.row_of, rows._p_indices, rows._p_data)
+        (
+            rows.block,
+            rows.arr["_above"],
+            rows.arr["idx"],
+            rows.row_of,
+            rows._p_indices,
+            rows._p_data,
+        )
         if state[_ROWS_FIXED]
         else _NO_ROWS
     )
