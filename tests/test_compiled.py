@@ -165,3 +165,33 @@ def test_without_numba_the_numpy_path_with_a_warning():
         "assert ds.attrs['energy_balance_relative_error'] < 1e-10\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_compiled_depositions_change_the_state_as_its_own_code():
+    """multirate's depositions of a macro step, compiled, against State.deposit at each
+    event, events of one and of several elements: the same arrays, the same heat."""
+    from gcode_dem.stepping.events import EVENT_RESOLUTION
+    from gcode_dem.stepping.state import State
+
+    model = gd.build_model(gd.rectangle(3, 5, 6))
+    problem = model.problem
+    dep = problem.deposition_time
+    times = np.concatenate([dep[:20], dep[24:60:4]])  # then four elements an event
+    states = [State(problem), State(problem)]
+    local = np.arange(problem.n)
+    ends, at_event = [], []
+    for td in times:
+        b = int(np.searchsorted(dep, td + EVENT_RESOLUTION, side="right"))
+        ends.append(states[0].deposit(b))
+        st = states[0]
+        at_event.append((st.diag[ends[-1]], st.hA[ends[-1]] * st.n_open[ends[-1]]))
+    flat = compiled.deposit_events(states[1], local, times, dep)
+    times_out, lo, hi, ptr, changed, diag, air = flat
+    for name in ("T", "w", "gp", "n_open", "diag", "na"):
+        assert np.array_equal(getattr(states[0], name), getattr(states[1], name)), name
+    assert states[1].deposited == pytest.approx(states[0].deposited, rel=1e-15)
+    assert np.array_equal(changed, np.concatenate(ends))
+    assert np.array_equal(diag, np.concatenate([d for d, _ in at_event]))
+    assert np.array_equal(air, np.concatenate([a for _, a in at_event]))
+    assert np.array_equal(ptr, np.concatenate([[0], np.cumsum([len(e) for e in ends])]))
+    assert hi[-1] == states[0].na and (hi[:-1] == lo[1:]).all() and (hi - lo)[-1] == 4

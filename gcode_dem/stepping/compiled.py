@@ -523,6 +523,78 @@ def _flat_events(events: list) -> tuple[np.ndarray, ...]:
     )
 
 
+@numba.njit(**_NJIT)
+def _deposit_events(times, eps, dep_time, na, local, state, net, t_amb, out):
+    """State.deposit at each of ``times`` (Deposition.deposit's arithmetic in its order),
+    each event's new elements and changed elements (as positions ``local``) with their
+    conductances and air written to ``out``; returns ``(na, deposited, entries)``."""
+    T, w, gp, n_open, diag, hA, deposited = state
+    dep_temp, inv_c, plate_g, capacity, ptr, first, second, g_contact, n_faces = net
+    ev_lo, ev_hi, ev_ptr, ends, diag_out, air_out = out
+    q = 0
+    for k in range(len(times)):
+        a, b = na, np.searchsorted(dep_time, times[k] + eps, side="right")
+        heat = 0.0
+        for j in range(a, b):
+            T[j], w[j] = dep_temp[j], inv_c[j]
+            heat += capacity[j] * (T[j] - t_amb)
+        deposited += heat
+        na = b
+        for j in range(a, b):
+            gp[j] = plate_g[j]
+            n_open[j] = n_faces - (1 if gp[j] > 0 else 0)
+            diag[j] = gp[j] + hA[j] * n_open[j]
+        lo, hi = ptr[a], ptr[b]
+        for ends_of in (first, second):  # (np.subtract.at and np.add.at, in their order)
+            for c in range(lo, hi):
+                n_open[ends_of[c]] -= 1.0
+            for c in range(lo, hi):
+                e = ends_of[c]
+                diag[e] += g_contact[c] - hA[e]
+        ev_lo[k], ev_hi[k] = local[a], local[b - 1] + 1
+        # the changed elements as State.deposit lists them: the new, then both ends
+        for e in range(a, b):
+            ends[q], diag_out[q], air_out[q] = local[e], diag[e], hA[e] * n_open[e]
+            q += 1
+        for ends_of in (first, second):
+            for c in range(lo, hi):
+                e = ends_of[c]
+                ends[q], diag_out[q], air_out[q] = local[e], diag[e], hA[e] * n_open[e]
+                q += 1
+        ev_ptr[k + 1] = q
+    return na, deposited, q
+
+
+def deposit_events(st: Any, local: np.ndarray, times: np.ndarray, dep_time: np.ndarray) -> tuple:
+    """multirate's depositions of a macro step at ``times`` into the state ``st``
+    (:meth:`State.deposit` at each), compiled: the events as :func:`_fast_run` takes them
+    (see :func:`_flat_events`), or None where the state's own code must take them (a cp
+    table)."""
+    net = st.network
+    if net.enthalpy is not None:
+        return None
+    dep, na = st._deposition, st.na
+    last = (
+        int(np.searchsorted(dep_time, times[-1] + EVENT_RESOLUTION, side="right"))
+        if len(times)
+        else na
+    )
+    room = (last - na) + 2 * int(dep.ptr[last] - dep.ptr[na])
+    k = len(times)
+    out = (np.empty(k, np.int64), np.empty(k, np.int64), np.zeros(k + 1, np.int64))
+    out += (np.empty(room, np.int64), np.empty(room), np.empty(room))
+    arrays = (st.T, st.w, st.gp, st.n_open, st.diag, st.hA, float(st.deposited))
+    fixed = (st.problem.deposition_temperature, st.inv_c, net.plate_conductance, net.capacity)
+    fixed += (dep.ptr, dep.first, dep.second, dep.conductance, int(net.n_faces))
+    t_amb = float(st.problem.params.ambient_temperature)
+    na, deposited, q = _deposit_events(
+        np.asarray(times, float), EVENT_RESOLUTION, dep_time, na, local, arrays, fixed, t_amb, out
+    )
+    st.na, st.deposited = int(na), float(deposited)
+    ev_lo, ev_hi, ev_ptr, ends, diag_out, air_out = out
+    return (np.asarray(times, float), ev_lo, ev_hi, ev_ptr, ends[:q], diag_out[:q], air_out[:q])
+
+
 _NO_ENDS = (_I, np.zeros(1, np.int64), _I, _I, _F)
 _NO_C_ARR = (_F, _F, _B, _B, _B, _F, _F)
 _NO_ROWS = (np.zeros((6, 0)), _B, _I, _I, _I, _F)
@@ -578,6 +650,8 @@ def _activation_args(record: ElementRecord | None, state: np.ndarray) -> tuple:
 class CompiledHeun:
     """``heun_steps`` (same arguments, same results to rounding) for the operators of one
     CSR matrix ``K``; :meth:`span`, the multirate fast set's steps between two events."""
+
+    deposit_events = staticmethod(deposit_events)
 
     def __init__(self, K: sp.csr_array):
         size = K.shape[0]
@@ -659,7 +733,7 @@ class CompiledHeun:
         if rec is None:
             return None
         o, t0 = fs.owner, float(t0)
-        events = _flat_events(fs.events)
+        events = fs.flat_events if fs.flat_events is not None else _flat_events(fs.events)
         widest = int(np.ceil(np.diff(bounds) / o.dt_fine).max(initial=1.0)) + 2
         if len(self.offsets) < widest + 1:
             self.offsets, self.plate = np.empty(2 * widest + 2), np.empty(2 * widest + 2)

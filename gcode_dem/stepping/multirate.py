@@ -146,6 +146,16 @@ class _Pass:
     frames: list[np.ndarray]  # (m,) at each frame time asked for
 
 
+def _event_list(flat: tuple[np.ndarray, ...]) -> list[tuple]:
+    """Compiled depositions' events (:func:`gcode_dem.stepping.compiled.deposit_events`)
+    as ``_FastSet.events`` lists them."""
+    times, lo, hi, ptr, ends, diag, air = flat
+    return [
+        (float(t), slice(int(a), int(b)), ends[p:q], diag[p:q], air[p:q])
+        for t, a, b, p, q in zip(times, lo, hi, ptr[:-1], ptr[1:], strict=True)
+    ]
+
+
 class _FastSet:
     """The fast set of one macro step: its elements, local matrices and depositions."""
 
@@ -181,12 +191,19 @@ class _FastSet:
         }
         self.w_end = o.inv_c[index]
         self.events: list[tuple[float, slice, np.ndarray, np.ndarray, np.ndarray]] = []
+        self.flat_events: tuple[np.ndarray, ...] | None = None  # (compiled: as it takes them)
 
     def record_events(self, t0: float, t1: float) -> None:
         """Deposit this step's elements now (global state) and keep the local changes."""
         o, index = self.owner, self.index
         eps = EVENT_RESOLUTION
         times = unique_sorted(o.dep_time[o.st.na : int(np.searchsorted(o.dep_time, t1 - eps))])
+        deposit = getattr(o.compiled, "deposit_events", None)
+        if deposit is not None:
+            self.flat_events = deposit(o.st, o.local, times, o.dep_time)
+            if self.flat_events is not None:
+                o.local[index] = -1
+                return
         for td in times:
             a, b = o.st.na, int(np.searchsorted(o.dep_time, td + eps, side="right"))
             ends = o.local[o.st.deposit(b)]
@@ -217,7 +234,9 @@ class _FastSet:
         wf, diag_f, gp_f, air_f = (self.start[k].copy() for k in ("w", "diag", "gp", "air"))
         integral = np.zeros((2, m))
         printing = t0 < o.schedule.print_end
-        event_times = [e[0] for e in self.events]
+        event_times = (
+            [e[0] for e in self.events] if self.flat_events is None else self.flat_events[0]
+        )
         frame_times = np.empty(0) if frame_times is None else frame_times
         bounds = merge_times(np.concatenate([[t0, t_mid, t1], event_times, frame_times]))
         if printing and self.fast_pass is not None:  # (compiled: the loop below in one pass)
@@ -225,6 +244,8 @@ class _FastSet:
             got = self.fast_pass(self, t0, t_mid, bounds, tf, arrays, integral, sub, frame_times)
             if got is not None:
                 return _Pass(tf, integral, *got)
+        if self.flat_events is not None and not self.events:  # (the loop below takes a list)
+            self.events = _event_list(self.flat_events)
         frames: list[np.ndarray] = []
         n_act, w2, steps, k_event = self.n_old, 0.0, 0, 0
         plate_c = o.params.plate_temperature
