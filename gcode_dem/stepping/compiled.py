@@ -283,35 +283,7 @@ def record_activate(
         or rows.k + count > rows.capacity
     ):
         return False
-    _activate(
-        new.start,
-        new.stop,
-        temperature,
-        float(time),
-        (record._running_min, record._above),
-        record.tg,
-        (c._by_second, c._second_ptr, c.first, c.second, c.weight),
-        (
-            c.formed_time,
-            c.cover_temperature,
-            c.ever_above,
-            c._followed,
-            c._hot_elements,
-            c.time_above,
-            c.integral,
-        ),
-        c.threshold,
-        _rate_args(c.rate),
-        (
-            rows.block,
-            rows.arr["_above"],
-            rows.arr["idx"],
-            rows.row_of,
-            rows._p_indices,
-            rows._p_data,
-        ),
-        rows.k,
-    )
+    _activate(new.start, new.stop, temperature, float(time), *_contact_args(record), rows.k)
     rows.k += count
     c._activations += 1
     return True
@@ -616,20 +588,22 @@ def _activation_args(record: ElementRecord | None, state: np.ndarray) -> tuple:
     state[_ROWS_K] = rows.k or 0
     state[_ACTIVATIONS] = c._activations
     state[_CAPACITY] = rows.capacity
-    arrays = (
-        (
-            rows.block,
-            rows.arr["_above"],
-            rows.arr["idx"],
-            rows.row_of,
-            rows._p_indices,
-            rows._p_data,
-        )
-        if state[_ROWS_FIXED]
-        else _NO_ROWS
-    )
+    return _contact_args(record, bool(state[_ROWS_FIXED]))
+
+
+def _contact_args(record: ElementRecord, with_rows: bool = True) -> tuple:
+    """A record with contacts as :func:`_activate` takes it (after the elements and time):
+    its element arrays and Tg, the contacts' orders and arrays, the threshold, the healing
+    rate and (``with_rows``, the rows being usable) the followed rows' arrays."""
+    c = record.contacts
+    assert c is not None
+    rows = c._rows
+    arrays = _NO_ROWS
+    if with_rows:
+        arrays = (rows.block, rows.arr["_above"], rows.arr["idx"], rows.row_of)
+        arrays += (rows._p_indices, rows._p_data)
     return (
-        el2,
+        (record._running_min, record._above),
         record.tg,
         (c._by_second, c._second_ptr, c.first, c.second, c.weight),
         (
