@@ -36,7 +36,7 @@ REHEAT_TOLERANCE = 1e-6
 #: this many write-backs of a sub-record (multirate's macro steps). (64 write-backs saved
 #: the 48,000-element block 0.2 s but moved two bond times of a pinned case by 0.046 s: a
 #: contact that comes back takes its interface temperature from the state, one followed
-#: from its row, and the two differ by the fast set's refluxing.)
+#: from its row; the two likely differ by the fast set's refluxing: docs/performance.md.)
 PRUNE_EVERY = 64
 PRUNE_EVERY_PUTS = 16
 
