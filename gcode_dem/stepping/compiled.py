@@ -623,7 +623,7 @@ def _contact_args(record: ElementRecord, with_rows: bool = True) -> tuple:
 
 class CompiledHeun:
     """``heun_steps`` (same arguments, same results to rounding) for the operators of one
-    CSR matrix ``K``; :meth:`span`, the multirate fast set's steps between two events."""
+    CSR matrix ``K``; :meth:`fast_pass`, the multirate fast set's pass of a macro step."""
 
     deposit_events = staticmethod(deposit_events)
 
@@ -656,36 +656,6 @@ class CompiledHeun:
         sums = self._run_steps(m, offsets, plate, t_ref, ops, T, n, rec, record, printing)
         lost, gained = _heun_books(dt, m, op.air[:n], op.gp[:n], sums, plate, op.t_amb)
         return lost, gained, sums.copy()
-
-    def span(
-        self,
-        op: Operator,
-        T: np.ndarray,
-        s_first: float,
-        dt: float,
-        m: int,
-        t_ref: float,
-        record: ElementRecord | None,
-        integral_row: np.ndarray,
-        plate_temperature: float,
-    ) -> tuple[float, float, float] | None:
-        """``m`` steps of ``dt`` from ``t_ref + s_first``, the plate at ``plate_temperature``
-        and ``op.fixed`` the forcing's constant part *without* air (what air adds,
-        ``op.air * op.t_amb``, is added here); the temperature integral added to
-        ``integral_row``. Returns ``(lost, gained, w2)`` (see ``_FastSet.run``), None where
-        only :func:`heun_steps` can take them."""
-        rec = _record_args(record)
-        if rec is None or op.lin is None or op.quad is None:
-            return None
-        n = op.n
-        if len(self.offsets) < m + 1:
-            self.offsets, self.plate = np.empty(2 * m + 2), np.empty(2 * m + 2)
-        offsets, plate, dtw, fixed = self.offsets, self.plate, self.dtw, self.fixed
-        arrays = (op.w, op.air, op.fixed, op.t_amb, n, offsets, plate, dtw, fixed)
-        _span_setup(float(s_first), float(dt), m, float(plate_temperature), *arrays)
-        ops = (*self.csr, dtw, op.diag, op.gp, fixed, op.lin, op.quad)
-        sums = self._run_steps(m, offsets, plate, t_ref, ops, T, n, rec, record, True)
-        return _span_finish(dt, m, offsets, plate, op.air, op.gp, op.t_amb, sums, integral_row, n)
 
     def fast_pass(
         self,

@@ -177,7 +177,6 @@ class _FastSet:
         )
         self.add_ff = product_adder(k_ff)
         self.heun = heun_steps if o.compiled is None else o.compiled(k_ff)
-        self.span = getattr(self.heun, "span", None)
         self.fast_pass = getattr(self.heun, "fast_pass", None)
         across = ~inside & (rows.col < na0)  # contacts to the slow set, all formed by t0
         self.fs_row, self.fs_col, self.fs_val = rows.row[across], rows.col[across], rows.val[across]
@@ -248,7 +247,6 @@ class _FastSet:
             self.events = _event_list(self.flat_events)
         frames: list[np.ndarray] = []
         n_act, w2, steps, k_event = self.n_old, 0.0, 0, 0
-        plate_c = o.params.plate_temperature
         for j in range(len(bounds) - 1):
             s0, s1 = float(bounds[j]), float(bounds[j + 1])
             while k_event < len(self.events) and self.events[k_event][0] <= s0 + eps:
@@ -267,15 +265,6 @@ class _FastSet:
             dt = (s1 - s0) / n_sub
             L = n_act
             steps += n_sub
-            if printing and self.span is not None:  # (compiled: the rest in its loop)
-                op = Operator(self.add_ff, L, wf, diag_f, b0, gp_f, air_f, o.t_amb, b1, b2)
-                part = int(s0 >= t_mid - eps)
-                got = self.span(op, tf, s0 - t0, dt, n_sub, t0, sub, integral[part], plate_c)
-                if got is not None:
-                    o.st.lost_air += got[0]
-                    o.st.from_plate += got[1]
-                    w2 += got[2]
-                    continue
             offsets = s0 - t0 + dt * np.arange(n_sub + 1)
             plate = (
                 np.full(n_sub + 1, o.params.plate_temperature)
@@ -287,7 +276,7 @@ class _FastSet:
             lost, gained, sums = self.heun(op, tf, plate, offsets, t0, sub, printing)
             o.st.lost_air += lost
             o.st.from_plate += gained
-            # (summed in order, as the compiled span does: the same results to the bit)
+            # (summed in order, as the compiled pass does: the same results to the bit)
             w2 += 0.5 * dt * float(np.cumsum(offsets[:-1] ** 2 + offsets[1:] ** 2)[-1])
             integral[int(s0 >= t_mid - eps), :L] += 0.5 * dt * sums
         return _Pass(tf, integral, w2, steps, frames)
