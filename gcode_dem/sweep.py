@@ -378,7 +378,9 @@ class _client:
 def _submit_all(c, toolpath, base, combos, todo, healed, keep, results, report) -> None:  # noqa: ANN001
     from dask.distributed import as_completed
 
-    shared = c.scatter(toolpath, broadcast=True)  # read once, sent once per worker
+    # read once, sent once per worker; under a key of its own, since a content-hashed key
+    # that a previous sweep on this client is still releasing can be lost mid-replication
+    shared = c.scatter(toolpath, broadcast=True, hash=False)
     futures = {
         c.submit(
             run_one,

@@ -115,6 +115,18 @@ def test_resume_skips_the_runs_kept(client, tmp_path):
         assert run.attrs["convection_coefficient"] == 30.0
 
 
+def test_repeated_sweeps_on_one_client_keep_their_toolpath(client):
+    """The same toolpath swept again while the client still releases its last copy: with a
+    content-hashed key the new copy could be lost mid-replication and every run cancelled
+    (about one sweep in 40-100 before the toolpath got a key of its own)."""
+    toolpath = gd.rectangle(*SMALL)
+    for _ in range(30):
+        released = client.scatter(toolpath, broadcast=True)
+        del released
+        ds = gd.sweep(toolpath, {"cooldown": [1.0]}, short(), client=client, progress=False)
+        assert ds.attrs["failed_runs"] == 0, ds.error.values
+
+
 def test_a_killed_worker_has_its_run_completed(tmp_path):
     """Kill one of two worker processes while it runs: Dask reschedules its run and the
     sweep ends with every result."""
