@@ -302,6 +302,8 @@ class FollowedRows:
 
 
 #: Per-contact arrays outside the followed rows' state that a sub-record carries.
+#: What a followed row keeps of the last step.
+_FRESH = ("_tif", "_rate_prev", "_log_rate_prev")
 _KEPT = ("formed_time", "cover_temperature", "last_below", "ever_above", "_followed")
 
 
@@ -580,11 +582,22 @@ class ContactRecord:
         follows and the rows do not join them."""
         sub._flush()
         ids = sub._ids
+        rows = self._rows
+        if rows.k is not None:
+            # a contact the sub-record left (cold at both ends) keeps what it went through
+            # there, but its interface temperature (and rate) of the last step are the
+            # rows' here, stepped to the end just before; their contacts stay followed
+            # (a reheat would otherwise give them a second row)
+            at = rows.row_of[ids]
+            left = np.flatnonzero((at >= 0) & ~sub._followed)
+            for name in _FRESH:
+                getattr(sub, name)[left] = rows.arr[name][at[left]]
+            sub._followed[left] = True
         for name in (*self._STATE, *_KEPT):
             getattr(self, name)[ids] = getattr(sub, name)
         self._hot_elements[sub._elements] = sub._hot_elements
         state = {name: getattr(sub, name) for name in self._STATE}
-        have = self._rows.write(ids, state)
+        have = rows.write(ids, state)
         self._puts += 1
         if self._rows.k is None or self._dirty or self._puts % PRUNE_EVERY_PUTS == 0:
             self._dirty = True  # (and finished contacts leave at the rebuild)

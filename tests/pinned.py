@@ -6,7 +6,9 @@ went from 0.5 s to 0.35 s, again for one coupling pass at 0.25 s, and for the sl
 first guesses from the predicted trajectory: 1e-10 K, the solver's tolerance; and when the
 fast set's rings went around its elements of the last ``ring_window`` only; and when the
 conjugate gradients' tolerances went to 1e-8 / 1e-10 with their residual's energy put back:
-up to 6e-5 K; and when the cooldown's records went to 4 pieces a step)."""
+up to 6e-5 K; and when the cooldown's records went to 4 pieces a step; and when a
+contact a sub-record left kept its one row: two multirate bond times of the Bambu Studio
+sample 0.024 / 0.035 s -> 0.0008 / 0.0003 s off Euler at 0.5 ms)."""
 
 from __future__ import annotations
 

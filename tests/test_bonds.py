@@ -175,6 +175,32 @@ def test_contact_coming_back_on_a_reheat_crosses_from_the_steps_start():
     assert np.isnan(out["time_to_last_below"][0])  # above at the end
 
 
+def test_contact_left_by_a_sub_record_keeps_one_row():
+    """Multirate's pattern: a sub-record of the fast elements steps a contact finely and
+    leaves it (cold at both ends); the whole record has stepped the contact's row to the
+    macro step's end; written back, the contact keeps that row and its interface
+    temperature, so a later reheat crosses from there and never gives it a second row."""
+    rec = ContactRecord(np.array([0]), np.array([1]), np.array([0.5]), gd.Parameters())
+    thr = rec.threshold
+
+    def at(kelvin_above):
+        return np.full(2, thr + kelvin_above)
+
+    rec.activate(slice(0, 2), at(20), 0.0)
+    rec.step(0.0, 1.0, at(20), at(20))  # above for 1 s; the rows are in use
+    sub = rec.take(np.array([0, 1]), 2)
+    sub.step(1.0, 0.5, at(20), at(-10))  # below two thirds into the fine step
+    sub.results()  # (flushes: its next step rebuilds its followed set)
+    sub.step(1.5, 0.5, at(-10), at(-2))  # cold at both ends: the sub leaves it
+    assert not sub._followed[0]
+    rec.step(1.0, 1.0, at(20), at(-2))  # the macro step's record, before the write-back
+    rec.put(sub)
+    rec.step(2.0, 1.0, at(-2), at(6))  # reheated: back above a quarter into the step
+    assert rec._rows.k == 1
+    out = rec.results()
+    assert out["time_above"][0] == pytest.approx(1 + 0.5 * 20 / 30 + 0.75)
+
+
 def test_cover_temperature_is_the_earlier_element_at_formation():
     """A contact's cover temperature is its earlier element's temperature when the later
     one is laid: the last frame before formation (1 ms frames) agrees to a fraction of a
