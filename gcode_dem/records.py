@@ -33,12 +33,10 @@ except ImportError:  # pragma: no cover - other scipy layouts
 #: A rise smaller than this above an element's running minimum is round-off, not reheating, K.
 REHEAT_TOLERANCE = 1e-6
 #: Finished contacts leave the followed set at every this many depositions, and at every
-#: this many write-backs of a sub-record (multirate's macro steps). (64 write-backs saved
-#: the 48,000-element block 0.2 s but moved two bond times of a pinned case by 0.046 s: a
-#: contact that comes back takes its interface temperature from the state, one followed
-#: from its row; the two likely differ by the fast set's refluxing: docs/performance.md.)
+#: this many write-backs of a sub-record (multirate's macro steps; at 16 the 125,000-element
+#: block's rebuilds took 2.3 s more, the results the same: docs/performance.md).
 PRUNE_EVERY = 64
-PRUNE_EVERY_PUTS = 16
+PRUNE_EVERY_PUTS = 64
 
 
 class ElementRecord:
