@@ -39,6 +39,65 @@ PRUNE_EVERY = 64
 PRUNE_EVERY_PUTS = 64
 
 
+def quadratic_crossings(
+    b: np.ndarray, m: np.ndarray, a: np.ndarray, thr: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Crossings of ``thr`` within a step by the quadratic through ``b, m, a`` (the values
+    at its start, middle and end): the fraction of the step at or above it, the kind of
+    the last crossing (0 none, 1 down, 2 up) and where in the step, and whether it went up
+    at all. (A chord puts a shallow dip's crossings too close together, or misses the dip:
+    bond times too long where an interface hovers at the threshold.)"""
+    f0, f1, fm = b - thr, a - thr, m - thr
+    c2 = 2.0 * (f1 + f0 - 2.0 * fm)
+    c1 = f1 - f0 - c2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        disc = c1 * c1 - 4.0 * c2 * f0
+        sq = np.sqrt(np.maximum(disc, 0.0))
+        qq = -0.5 * (c1 + np.copysign(sq, c1))
+        r1 = np.where(c2 != 0.0, qq / c2, -f0 / c1)
+        r2 = np.where(c2 != 0.0, f0 / qq, np.nan)
+    real = (disc >= 0.0) | (c2 == 0.0)
+    r1 = np.where(real & (r1 > 0.0) & (r1 < 1.0), r1, 1.0)
+    r2 = np.where(real & (r2 > 0.0) & (r2 < 1.0), r2, 1.0)
+    u1, u2 = np.minimum(r1, r2), np.maximum(r1, r2)
+
+    def above(u: np.ndarray) -> np.ndarray:
+        return f0 + u * (c1 + u * c2) >= 0.0
+
+    s0, s1, s2 = above(0.5 * u1), above(0.5 * (u1 + u2)), above(0.5 * (u2 + 1.0))
+    frac = u1 * s0 + (u2 - u1) * s1 + (1.0 - u2) * s2
+    # the crossings in order: at the start or the end where an end is at the threshold
+    # exactly (the chord's too), and at the roots
+    first, last = f0 >= 0.0, f1 >= 0.0
+    end_seg = np.where(u1 >= 1.0, s0, np.where(u2 >= 1.0, s1, s2))
+    at0, at1, at2, at3 = (
+        first != s0,
+        (u1 < 1.0) & (s0 != s1),
+        (u2 < 1.0) & (s1 != s2),
+        end_seg != last,
+    )
+    kind = np.where(at3, np.where(last, 2, 1), np.where(at2, np.where(s1, 1, 2), 0))
+    kind = np.where(
+        at3 | at2, kind, np.where(at1, np.where(s0, 1, 2), np.where(at0, np.where(first, 1, 2), 0))
+    )
+    where = np.where(at3, 1.0, np.where(at2, u2, np.where(at1, u1, 0.0)))
+    went_up = (at0 & ~first) | (at1 & ~s0) | (at2 & ~s1) | (at3 & last)
+    return frac, kind, where, went_up
+
+
+def _may_cross(b: np.ndarray, m: np.ndarray, a: np.ndarray, thr: float) -> np.ndarray:
+    """Whether the quadratic through ``b, m, a`` has an extremum inside the step on the
+    other side of ``thr`` from its start (a crossing that the ends do not show)."""
+    f0, f1, fm = b - thr, a - thr, m - thr
+    c2 = 2.0 * (f1 + f0 - 2.0 * fm)
+    c1 = f1 - f0 - c2
+    with np.errstate(divide="ignore", invalid="ignore"):  # (c2 = 0: no extremum)
+        u = -c1 / (2.0 * c2)
+        ext = f0 + u * (c1 + u * c2)
+    inside = (c2 != 0.0) & (u > 0.0) & (u < 1.0)
+    return inside & ((ext >= 0.0) != (f0 >= 0.0))
+
+
 class ElementRecord:
     """What every element goes through, kept at step resolution (never from frames).
 
@@ -110,23 +169,38 @@ class ElementRecord:
             self.contacts.activate(new, temperature, time)
 
     def step(
-        self, t0: float, dt: float, before: np.ndarray, after: np.ndarray, printing: bool
+        self,
+        t0: float,
+        dt: float,
+        before: np.ndarray,
+        after: np.ndarray,
+        printing: bool,
+        mid: np.ndarray | None = None,
     ) -> None:
         """Account one step from ``before`` (at ``t0``) to ``after`` (at ``t0 + dt``).
 
         ``before`` and ``after`` may cover only the first elements (those deposited).
+        ``mid``: the temperatures at ``t0 + dt/2`` where the step is long (multirate's
+        macro steps): crossings are then located on the quadratic through the three
+        (:func:`quadratic_crossings`), else on the chord.
         """
-        if self.kernels is not None and self.kernels.step(self, t0, dt, before, after):
+        if self.kernels is not None and self.kernels.step(self, t0, dt, before, after, mid):
             return
-        crossed_up = self._step_elements(t0, dt, before, after, printing)
+        crossed_up = self._step_elements(t0, dt, before, after, printing, mid)
         if self.contacts is not None:
             # the contacts need the elements that rose above their threshold: the same
             # crossings as Tg's when the thresholds agree
             same = crossed_up is not None and self.contacts.threshold == self.tg
-            self.contacts.step(t0, dt, before, after, crossed_up if same else None)
+            self.contacts.step(t0, dt, before, after, crossed_up if same else None, mid)
 
     def _step_elements(
-        self, t0: float, dt: float, before: np.ndarray, after: np.ndarray, printing: bool
+        self,
+        t0: float,
+        dt: float,
+        before: np.ndarray,
+        after: np.ndarray,
+        printing: bool,
+        mid: np.ndarray | None = None,
     ) -> np.ndarray | None:
         """The element record's step; returns the elements that rose above Tg (None when
         Tg is no longer followed)."""
@@ -141,8 +215,12 @@ class ElementRecord:
             return None
         prev = self._above[:na]
         above_time = self.time_above_tg[:na]
-        np.add(above_time, dt, out=above_time, where=prev)
         now = after >= self.tg
+        if mid is not None:
+            up = self._quadratic_step(t0, dt, before, mid, after, prev, now)
+            prev[:] = now
+            return up
+        np.add(above_time, dt, out=above_time, where=prev)
         changed = np.flatnonzero(prev != now)
         up = changed[:0]
         if len(changed):
@@ -156,6 +234,24 @@ class ElementRecord:
             self.last_below_tg[up] = np.nan
         prev[:] = now
         return up
+
+    def _quadratic_step(self, t0, dt, before, mid, after, prev, now) -> np.ndarray:  # noqa: ANN001
+        """Time above Tg and its crossings on the quadratic through ``before, mid,
+        after``; returns the elements that rose above Tg (from end to end)."""
+        n = len(after)
+        cand = np.flatnonzero((prev != now) | _may_cross(before, mid[:n], after, self.tg))
+        still = ~prev
+        still[cand] = False
+        self.time_above_tg[:n] += np.where(still, 0.0, dt)
+        if len(cand):
+            frac, kind, where, _ = quadratic_crossings(
+                before[cand], mid[cand], after[cand], self.tg
+            )
+            self.time_above_tg[cand] += (frac - 1.0) * dt
+            fell = kind == 1
+            self.last_below_tg[cand[fell]] = t0 + where[fell] * dt
+            self.last_below_tg[cand[kind == 2]] = np.nan
+        return np.flatnonzero(~prev & now)
 
     def maybe_stop(self, temperature: np.ndarray, plate: float, ambient: float) -> None:
         """Stop following Tg once nothing is, or can again get, above it."""
@@ -464,6 +560,7 @@ class ContactRecord:
         before: np.ndarray,
         after: np.ndarray,
         risen: np.ndarray | None = None,
+        mid: np.ndarray | None = None,
     ) -> None:
         """Account one step from ``before`` (at ``t0``) to ``after`` (at ``t0 + dt``).
 
@@ -471,7 +568,8 @@ class ContactRecord:
         (they may stop after the last deposited element); each followed contact keeps its
         interface temperature of the last step, ``before`` gives it to the contacts that
         come back. ``risen``: the elements that rose above the threshold in this step, if
-        the caller knows them.
+        the caller knows them; ``mid``: the element temperatures at ``t0 + dt/2``, as
+        :meth:`ElementRecord.step` takes them.
         """
         if risen is None:
             hot = after >= self.threshold
@@ -479,7 +577,7 @@ class ContactRecord:
             risen = np.flatnonzero(hot > known)
             known[:] = hot
         if self.prepare(before, after, risen):
-            self._step_rows(t0, dt, after)
+            self._step_rows(t0, dt, after, mid)
 
     def prepare(self, before: np.ndarray, after: np.ndarray, risen: np.ndarray) -> int:
         """The first part of a :meth:`step`: the contacts of the elements ``risen`` above
@@ -507,17 +605,56 @@ class ContactRecord:
             self._rebuild(after)
         return self._rows.k or 0
 
-    def _step_rows(self, t0: float, dt: float, after: np.ndarray) -> None:
+    def _step_rows(
+        self, t0: float, dt: float, after: np.ndarray, mid: np.ndarray | None = None
+    ) -> None:
         """The rest of a :meth:`step`: the followed rows' interface temperatures, peaks,
         crossings, time above and healing."""
         thr, k = self.threshold, self._rows.k or 0
         a = self._rows.arr
         t_b = a["_tif"][:k]
         t_a = self._rows.interface(after)
-        peak, time_above = a["peak"][:k], a["time_above"][:k]
+        peak = a["peak"][:k]
         np.fmax(peak, t_a, out=peak)
         was = a["_above"][:k]
         now = t_a >= thr
+        if mid is not None:
+            self._quadratic_rows(t0, dt, t_b, self._rows.interface(mid), t_a, was, now)
+        else:
+            self._chord_rows(t0, dt, t_b, t_a, was, now)
+        # healing: the rate's mean over the step taken as exponential (bonds.log_mean);
+        # the fully healed (integral >= 1) rows come before _h0 from the next set change on
+        if self._h0 < k:
+            heal = slice(self._h0, k)
+            log_r, r = self.rate.with_log(t_a[heal])
+            a["integral"][heal] += dt * log_mean(
+                a["_rate_prev"][heal], r, a["_log_rate_prev"][heal], log_r
+            )
+            a["_rate_prev"][heal], a["_log_rate_prev"][heal] = r, log_r
+        was[:] = now
+        t_b[:] = t_a
+
+    def _quadratic_rows(self, t0, dt, t_b, t_m, t_a, was, now) -> None:  # noqa: ANN001
+        """Time above and crossings of the rows on the quadratic of their interface."""
+        a = self._rows.arr
+        thr, time_above = self.threshold, a["time_above"][: len(t_a)]
+        cand = np.flatnonzero((was != now) | _may_cross(t_b, t_m, t_a, thr))
+        still = ~was
+        still[cand] = False
+        time_above += np.where(still, 0.0, dt)
+        if len(cand):
+            frac, kind, where, went_up = quadratic_crossings(t_b[cand], t_m[cand], t_a[cand], thr)
+            time_above[cand] += (frac - 1.0) * dt
+            ids = a["idx"][cand]
+            fell = kind == 1
+            self.last_below[ids[fell]] = t0 + where[fell] * dt
+            self.last_below[ids[kind == 2]] = np.nan
+            self.ever_above[ids[went_up]] = True
+
+    def _chord_rows(self, t0, dt, t_b, t_a, was, now) -> None:  # noqa: ANN001
+        """Time above and crossings of the rows on the chord of the step."""
+        thr, time_above = self.threshold, self._rows.arr["time_above"][: len(t_a)]
+        a = self._rows.arr
         np.add(time_above, dt, out=time_above, where=was)
         flips = now != was
         if flips.any():
@@ -531,17 +668,6 @@ class ContactRecord:
             self.last_below[ids[down]] = t0 + cross[down] * dt
             self.last_below[ids[~down]] = np.nan
             self.ever_above[ids[~down]] = True
-        # healing: the rate's mean over the step taken as exponential (bonds.log_mean);
-        # the fully healed (integral >= 1) rows come before _h0 from the next set change on
-        if self._h0 < k:
-            heal = slice(self._h0, k)
-            log_r, r = self.rate.with_log(t_a[heal])
-            a["integral"][heal] += dt * log_mean(
-                a["_rate_prev"][heal], r, a["_log_rate_prev"][heal], log_r
-            )
-            a["_rate_prev"][heal], a["_log_rate_prev"][heal] = r, log_r
-        was[:] = now
-        t_b[:] = t_a
 
     # ------------------------------------------------------------------ subsets
     def take(self, elements: np.ndarray, n_local: int) -> ContactRecord:

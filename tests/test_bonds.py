@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 import gcode_dem as gd
 from gcode_dem.bonds import bond_summary, reptation_time
-from gcode_dem.records import ContactRecord
+from gcode_dem.records import ContactRecord, ElementRecord, quadratic_crossings
 
 
 def isothermal(t_hold: float, **changes):
@@ -199,6 +201,73 @@ def test_contact_left_by_a_sub_record_keeps_one_row():
     assert rec._rows.k == 1
     out = rec.results()
     assert out["time_above"][0] == pytest.approx(1 + 0.5 * 20 / 30 + 0.75)
+
+
+@pytest.mark.parametrize(
+    ("f", "frac", "kind", "where"),
+    [
+        # a dip below inside the step, both ends above: 1 - 8u + 8u^2
+        (lambda u: 1 - 8 * u + 8 * u**2, 2 * (0.5 - np.sqrt(2) / 4), 2, 0.5 + np.sqrt(2) / 4),
+        # a fall that slows: (1 - u)^2 - 1/4 crosses at 1/2 (the chord: at 3/4)
+        (lambda u: (1 - u) ** 2 - 0.25, 0.5, 1, 0.5),
+        # a rise that speeds up: u^2 - 1/4 crosses at 1/2
+        (lambda u: u**2 - 0.25, 0.5, 2, 0.5),
+        # above throughout, below throughout
+        (lambda u: 1 + u * (1 - u), 1.0, 0, None),
+        (lambda u: -1 - u * (1 - u), 0.0, 0, None),
+    ],
+)
+def test_quadratic_crossings_of_known_quadratics(f, frac, kind, where):
+    thr = 400.0
+    got = quadratic_crossings(*(np.array([thr + f(u)]) for u in (0.0, 0.5, 1.0)), thr)
+    assert got[0][0] == pytest.approx(frac, abs=1e-12)
+    assert got[1][0] == kind
+    if where is not None:
+        assert got[2][0] == pytest.approx(where, abs=1e-12)
+
+
+@given(
+    st.floats(-5, 5, allow_subnormal=False),
+    st.floats(-5, 5, allow_subnormal=False),
+)
+def test_quadratic_crossings_on_a_chord_are_the_chords(b, a):
+    """With the middle value on the chord the quadratic is the chord: a crossing where
+    the line crosses, the fraction above as the chord has it."""
+    frac, kind, where, _ = quadratic_crossings(
+        np.array([b]), np.array([0.5 * (a + b)]), np.array([a]), 0.0
+    )
+    if (b >= 0) == (a >= 0):
+        assert frac[0] == (1.0 if b >= 0 else 0.0) and kind[0] == 0
+    else:
+        u = b / (b - a)
+        assert where[0] == pytest.approx(u, abs=1e-9)
+        assert frac[0] == pytest.approx(u if b >= 0 else 1 - u, abs=1e-9)
+        assert kind[0] == (1 if b >= 0 else 2)
+
+
+def test_records_on_a_long_steps_quadratic():
+    """An element and a contact that dip below Tg inside one long step (multirate's macro
+    step, its middle value given): the time below is the quadratic's, the fall and the
+    rise located on it; on the chord the dip would not be seen at all."""
+    params = gd.Parameters()
+    contacts = ContactRecord(np.array([0]), np.array([1]), np.array([0.5]), params)
+    rec = ElementRecord(2, contacts.threshold, 1e-6, contacts)
+    thr = rec.tg
+
+    def at(kelvin):
+        return np.full(2, thr + kelvin)
+
+    rec.activate(slice(0, 2), at(1.0), 0.0)
+    rec.step(0.0, 2.0, at(1.0), at(1.0), True, mid=at(-1.0))  # 1 - 8u + 8u^2 above Tg
+    below = 2.0 * (2 * np.sqrt(2) / 4)
+    assert rec.time_above_tg == pytest.approx([2.0 - below] * 2)
+    out = contacts.results()
+    assert out["time_above"][0] == pytest.approx(2.0 - below)
+    assert np.isnan(out["time_to_last_below"][0])  # back above at the end
+    rec.step(2.0, 2.0, at(1.0), at(-1.0), True)  # the chord: a fall at the middle
+    assert rec.last_below_tg == pytest.approx([3.0] * 2)
+    rec.step(4.0, 2.0, at(-1.0), at(-1.0), True, mid=at(-2.0))  # below throughout
+    assert rec.time_above_tg == pytest.approx([3.0 - below] * 2)
 
 
 def test_cover_temperature_is_the_earlier_element_at_formation():

@@ -151,6 +151,134 @@ def _contact_step(t0, dt, after, con, thr, rate, h0, k):
 
 
 @numba.njit(**_NJIT)
+def _may_cross(b, m, a, thr):
+    """records._may_cross of one value."""
+    f0, f1, fm = b - thr, a - thr, m - thr
+    c2 = 2.0 * (f1 + f0 - 2.0 * fm)
+    c1 = f1 - f0 - c2
+    if c2 == 0.0:
+        return False
+    u = -c1 / (2.0 * c2)
+    if not (u > 0.0 and u < 1.0):
+        return False
+    return (f0 + u * (c1 + u * c2) >= 0.0) != (f0 >= 0.0)
+
+
+@numba.njit(**_NJIT)
+def _quadratic_cross(b, m, a, thr):
+    """records.quadratic_crossings of one value, in its arithmetic."""
+    f0, f1, fm = b - thr, a - thr, m - thr
+    c2 = 2.0 * (f1 + f0 - 2.0 * fm)
+    c1 = f1 - f0 - c2
+    disc = c1 * c1 - 4.0 * c2 * f0
+    sq = math.sqrt(max(disc, 0.0))
+    qq = -0.5 * (c1 + math.copysign(sq, c1))
+    if c2 != 0.0:
+        r1, r2 = qq / c2, f0 / qq
+    else:
+        r1, r2 = -f0 / c1, math.nan
+    real = disc >= 0.0 or c2 == 0.0
+    r1 = r1 if real and r1 > 0.0 and r1 < 1.0 else 1.0
+    r2 = r2 if real and r2 > 0.0 and r2 < 1.0 else 1.0
+    u1, u2 = min(r1, r2), max(r1, r2)
+    s0 = f0 + (0.5 * u1) * (c1 + (0.5 * u1) * c2) >= 0.0
+    v = 0.5 * (u1 + u2)
+    s1 = f0 + v * (c1 + v * c2) >= 0.0
+    v = 0.5 * (u2 + 1.0)
+    s2 = f0 + v * (c1 + v * c2) >= 0.0
+    frac = u1 * (1.0 if s0 else 0.0) + (u2 - u1) * (1.0 if s1 else 0.0)
+    frac += (1.0 - u2) * (1.0 if s2 else 0.0)
+    first, last = f0 >= 0.0, f1 >= 0.0
+    end_seg = s0 if u1 >= 1.0 else (s1 if u2 >= 1.0 else s2)
+    at0, at1, at2, at3 = first != s0, u1 < 1.0 and s0 != s1, u2 < 1.0 and s1 != s2, end_seg != last
+    if at3:
+        kind, where = (2 if last else 1), 1.0
+    elif at2:
+        kind, where = (1 if s1 else 2), u2
+    elif at1:
+        kind, where = (1 if s0 else 2), u1
+    elif at0:
+        kind, where = (1 if first else 2), 0.0
+    else:
+        kind, where = 0, 0.0
+    went_up = (at0 and not first) or (at1 and not s0) or (at2 and not s1) or (at3 and last)
+    return frac, kind, where, went_up
+
+
+@numba.njit(**_NJIT)
+def _element_step_q(t0, dt, before, mid, after, el, tg, tol, n):
+    """ElementRecord._step_elements with ``mid`` (its _quadratic_step), Tg followed."""
+    el_min, el_peak, el_above, el_time, el_last = el
+    for j in range(n):
+        a = after[j]
+        low = min(el_min[j], a)
+        el_min[j] = low
+        if a > low + tol:
+            p = el_peak[j]
+            el_peak[j] = a if math.isnan(p) or a > p else p
+        prev = el_above[j]
+        now = a >= tg
+        if prev != now or _may_cross(before[j], mid[j], a, tg):
+            frac, kind, where, _ = _quadratic_cross(before[j], mid[j], a, tg)
+            el_time[j] += dt
+            el_time[j] += (frac - 1.0) * dt
+            if kind == 1:
+                el_last[j] = t0 + where * dt
+            elif kind == 2:
+                el_last[j] = math.nan
+        elif prev:
+            el_time[j] += dt
+        el_above[j] = now
+
+
+@numba.njit(**_NJIT)
+def _contact_step_q(t0, dt, mid, after, con, thr, rate, h0, k):
+    """ContactRecord.step with ``mid`` (its _quadratic_rows), nothing coming back."""
+    rows_f, rows_above, rows_idx, p_ind, p_dat, last_below, ever_above = con[4:]
+    peak, time_above, integral, rate_prev, log_rate_prev, tif = rows_f
+    for r in range(k):
+        t_a = 0.0
+        t_a += p_dat[2 * r] * after[p_ind[2 * r]]
+        t_a += p_dat[2 * r + 1] * after[p_ind[2 * r + 1]]
+        t_m = 0.0
+        t_m += p_dat[2 * r] * mid[p_ind[2 * r]]
+        t_m += p_dat[2 * r + 1] * mid[p_ind[2 * r + 1]]
+        p = peak[r]
+        peak[r] = t_a if math.isnan(p) or t_a > p else p
+        was = rows_above[r]
+        now = t_a >= thr
+        if was != now or _may_cross(tif[r], t_m, t_a, thr):
+            frac, kind, where, went_up = _quadratic_cross(tif[r], t_m, t_a, thr)
+            time_above[r] += dt
+            time_above[r] += (frac - 1.0) * dt
+            c = rows_idx[r]
+            if kind == 1:
+                last_below[c] = t0 + where * dt
+            elif kind == 2:
+                last_below[c] = math.nan
+            if went_up:
+                ever_above[c] = True
+        elif was:
+            time_above[r] += dt
+        if r >= h0:
+            log_r, r1, gain = _healing(t_a, rate_prev[r], log_rate_prev[r], dt, rate)
+            integral[r] += gain
+            rate_prev[r], log_rate_prev[r] = r1, log_r
+        rows_above[r] = now
+        tif[r] = t_a
+
+
+@numba.njit(**_NJIT)
+def _record_step_q(t0, dt, before, mid, after, n, flags, el, el_s, con, con_s, rows):
+    """_record_step with the temperatures at the step's middle (a long step's quadratic)."""
+    tg, tol = el_s
+    _element_step_q(t0, dt, before, mid, after, el, tg, tol, n)
+    if flags[1]:
+        thr, lowest, shift, ra, rb = con_s
+        _contact_step_q(t0, dt, mid, after, con, thr, (lowest, shift, ra, rb), rows[0], rows[1])
+
+
+@numba.njit(**_NJIT)
 def _risen(after, above, tg, n):
     """The elements rising above Tg in a step (ElementRecord._step_elements' ``up``)."""
     count = 0
@@ -336,7 +464,12 @@ def _record_args(record: ElementRecord | None) -> tuple | None:
 
 
 def record_step(
-    record: ElementRecord, t0: float, dt: float, before: np.ndarray, after: np.ndarray
+    record: ElementRecord,
+    t0: float,
+    dt: float,
+    before: np.ndarray,
+    after: np.ndarray,
+    mid: np.ndarray | None = None,
 ) -> bool:
     """:meth:`ElementRecord.step` compiled where it can be (a record's ``kernels``);
     returns whether it was. The contacts coming back on a reheat and a rebuild of the
@@ -347,7 +480,10 @@ def record_step(
     c = record.contacts
     if c is not None:
         c.prepare(before, after, _risen(after, record._above, record.tg, n))
-    _record_step(float(t0), float(dt), before, after, n, *_record_args(record))
+    if mid is None:
+        _record_step(float(t0), float(dt), before, after, n, *_record_args(record))
+    else:
+        _record_step_q(float(t0), float(dt), before, mid, after, n, *_record_args(record))
     return True
 
 

@@ -432,10 +432,13 @@ class _Multirate:
         slow = np.ones(na, bool)
         solve = self.cg_solver(na, slow)
         before = self.st.T[:na].copy()
-        _, x_end = self.slow_step(t0, h, slow, solve, self.flux(na, t0))
+        x_mid, x_end = self.slow_step(t0, h, slow, solve, self.flux(na, t0))
         self.st.T[:na] = x_end
         if self.record is not None:
-            self.record.step(t0, h, before, x_end, printing=t0 < self.schedule.print_end)
+            a, b = quadratic_through(before, x_mid, x_end, h)
+            mid = before + (0.5 * h) * (a + (0.5 * h) * b)
+            printing = t0 < self.schedule.print_end
+            self.record.step(t0, h, before, x_end, printing=printing, mid=mid)
         self.st.steps += 1
 
     # ------------------------------------------------------------------ fast set
@@ -520,7 +523,12 @@ class _Multirate:
         T[:na0] = np.where(slow, x_end, at_t0)
         T[fs.index] = tf
         if self.record is not None and sub is not None:
-            self.record.step(t0, h, at_t0, T[:na0], printing=t0 < self.schedule.print_end)
+            # crossings on the slow elements' quadratic (the fast ones' chord: their
+            # contacts among themselves are the sub-record's)
+            s_ = 0.5 * h
+            mid = np.where(slow, at_t0 + s_ * (a + s_ * b), 0.5 * (at_t0 + T[:na0]))
+            printing = t0 < self.schedule.print_end
+            self.record.step(t0, h, at_t0, T[:na0], printing=printing, mid=mid)
             self.record.put(fs.index, sub)
         self.st.steps += run.steps + 1
 
