@@ -8,9 +8,9 @@ fast set's rings went around its elements of the last ``ring_window`` only; and 
 conjugate gradients' tolerances went to 1e-8 / 1e-10 with their residual's energy put back:
 up to 6e-5 K; and when the cooldown's records went to 4 pieces a step; and when a
 contact a sub-record left kept its one row: two multirate bond times of the Bambu Studio
-sample 0.024 / 0.035 s -> 0.0008 / 0.0003 s off Euler at 0.5 ms; and when multirate's macro-step records located
-crossings on the slow elements' quadratic: the multirate cases' bond times and times above Tg
-by up to 0.07 s, closer to the fine references)."""
+sample 0.024 / 0.035 s -> 0.0008 / 0.0003 s off Euler at 0.5 ms; and when multirate's
+macro-step records located crossings on the slow elements' quadratic: the multirate cases'
+bond times and times above Tg by up to 0.07 s, closer to the fine references)."""
 
 from __future__ import annotations
 
