@@ -98,6 +98,27 @@ def _may_cross(b: np.ndarray, m: np.ndarray, a: np.ndarray, thr: float) -> np.nd
     return inside & ((ext >= 0.0) != (f0 >= 0.0))
 
 
+def _time_above_on_quadratic(
+    time_above: np.ndarray,
+    dt: float,
+    values: tuple[np.ndarray, np.ndarray, np.ndarray],
+    was: np.ndarray,
+    now: np.ndarray,
+    thr: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Add a step's time at or above ``thr`` to ``time_above`` (the quadratic through
+    ``values``, start, middle and end, where it may cross; ``was`` elsewhere); returns the
+    rows where it may and their :func:`quadratic_crossings` (kind, where, went up)."""
+    b, m, a = values
+    cand = np.flatnonzero((was != now) | _may_cross(b, m, a, thr))
+    still = ~was
+    still[cand] = False
+    time_above += np.where(still, 0.0, dt)
+    frac, kind, where, went_up = quadratic_crossings(b[cand], m[cand], a[cand], thr)
+    time_above[cand] += (frac - 1.0) * dt
+    return cand, kind, where, went_up
+
+
 class ElementRecord:
     """What every element goes through, kept at step resolution (never from frames).
 
@@ -239,18 +260,13 @@ class ElementRecord:
         """Time above Tg and its crossings on the quadratic through ``before, mid,
         after``; returns the elements that rose above Tg (from end to end)."""
         n = len(after)
-        cand = np.flatnonzero((prev != now) | _may_cross(before, mid[:n], after, self.tg))
-        still = ~prev
-        still[cand] = False
-        self.time_above_tg[:n] += np.where(still, 0.0, dt)
-        if len(cand):
-            frac, kind, where, _ = quadratic_crossings(
-                before[cand], mid[cand], after[cand], self.tg
-            )
-            self.time_above_tg[cand] += (frac - 1.0) * dt
-            fell = kind == 1
-            self.last_below_tg[cand[fell]] = t0 + where[fell] * dt
-            self.last_below_tg[cand[kind == 2]] = np.nan
+        values = (before[:n], mid[:n], after)
+        cand, kind, where, _ = _time_above_on_quadratic(
+            self.time_above_tg[:n], dt, values, prev, now, self.tg
+        )
+        fell = kind == 1
+        self.last_below_tg[cand[fell]] = t0 + where[fell] * dt
+        self.last_below_tg[cand[kind == 2]] = np.nan
         return np.flatnonzero(~prev & now)
 
     def maybe_stop(self, temperature: np.ndarray, plate: float, ambient: float) -> None:
@@ -395,9 +411,9 @@ class FollowedRows:
         np.take(self.pair_weights, ids, axis=0, out=pairs[1], mode="clip")
 
 
-#: Per-contact arrays outside the followed rows' state that a sub-record carries.
 #: What a followed row keeps of the last step.
 _FRESH = ("_tif", "_rate_prev", "_log_rate_prev")
+#: Per-contact arrays outside the followed rows' state that a sub-record carries.
 _KEPT = ("formed_time", "cover_temperature", "last_below", "ever_above", "_followed")
 
 
@@ -637,19 +653,14 @@ class ContactRecord:
     def _quadratic_rows(self, t0, dt, t_b, t_m, t_a, was, now) -> None:  # noqa: ANN001
         """Time above and crossings of the rows on the quadratic of their interface."""
         a = self._rows.arr
-        thr, time_above = self.threshold, a["time_above"][: len(t_a)]
-        cand = np.flatnonzero((was != now) | _may_cross(t_b, t_m, t_a, thr))
-        still = ~was
-        still[cand] = False
-        time_above += np.where(still, 0.0, dt)
-        if len(cand):
-            frac, kind, where, went_up = quadratic_crossings(t_b[cand], t_m[cand], t_a[cand], thr)
-            time_above[cand] += (frac - 1.0) * dt
-            ids = a["idx"][cand]
-            fell = kind == 1
-            self.last_below[ids[fell]] = t0 + where[fell] * dt
-            self.last_below[ids[kind == 2]] = np.nan
-            self.ever_above[ids[went_up]] = True
+        cand, kind, where, went_up = _time_above_on_quadratic(
+            a["time_above"][: len(t_a)], dt, (t_b, t_m, t_a), was, now, self.threshold
+        )
+        ids = a["idx"][cand]
+        fell = kind == 1
+        self.last_below[ids[fell]] = t0 + where[fell] * dt
+        self.last_below[ids[kind == 2]] = np.nan
+        self.ever_above[ids[went_up]] = True
 
     def _chord_rows(self, t0, dt, t_b, t_a, was, now) -> None:  # noqa: ANN001
         """Time above and crossings of the rows on the chord of the step."""
