@@ -4,9 +4,10 @@ The stepping methods call :meth:`ElementRecord.step` after every step, or every 
 Heun's (``kernels.RECORD_STRIDE``: crossings are interpolated within a step; on the
 quadratic through the step's middle value where a stepper gives one, as multirate does for
 its macro steps), and the records never look at saved frames: time above the glass
-transition, the last fall below it and reheat peaks per element; through :class:`ContactRecord`, per contact the peak interface
-temperature, the time above the bonding threshold and the reptation integral
-(:mod:`gcode_dem.bonds` has the physics of healing).
+transition, the last fall below it and reheat peaks per element; through
+:class:`ContactRecord`, per contact the peak interface temperature, the time above the
+bonding threshold and the reptation integral (:mod:`gcode_dem.bonds` has the physics of
+healing).
 """
 
 from __future__ import annotations
