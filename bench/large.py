@@ -22,10 +22,13 @@ def against(ds, ref) -> str:  # noqa: ANN001 - xarray Datasets
     err = np.nanmax(np.abs(ds.temperature.values - ref.temperature.values), axis=1)
     bond = np.abs(ds.contact_bond_time.values - ref.contact_bond_time.values)
     heal = np.abs(ds.contact_healing.values - ref.contact_healing.values)
+    above = np.abs(ds.time_above_tg.values - ref.time_above_tg.values)
     return (
         f"{ds.attrs['method']}: worst {err.max():.3f} K over {len(err)} frames "
         f"({(err > 0.5).sum()} over 0.5 K), bond time worst {np.nanmax(bond):.3f} s "
-        f"(p99 {np.nanpercentile(bond, 99):.3f} s), healing worst {np.nanmax(heal):.4f}, "
+        f"(p99 {np.nanpercentile(bond, 99):.3f} s, {(bond > 0.05).sum()} contacts over "
+        f"0.05 s), time above Tg worst {np.nanmax(above):.3f} s, "
+        f"healing worst {np.nanmax(heal):.4f}, "
         f"energy {ds.attrs['energy_balance_relative_error']:.1e}; stepping "
         f"{ds.attrs['stepping_wall_time']:.1f} s"
     )
