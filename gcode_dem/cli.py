@@ -456,7 +456,10 @@ def _progress(args: argparse.Namespace, model) -> Iterator[tuple]:  # noqa: ANN0
         return
     from tqdm import tqdm
 
+    from .simulation import TimeLeft
+
     end = float(model.schedule.end)
+    # tqdm's own estimate assumes a constant rate: the time left is TimeLeft's instead
     bar = tqdm(
         total=round(end, 1),
         unit="s sim",
@@ -464,9 +467,19 @@ def _progress(args: argparse.Namespace, model) -> Iterator[tuple]:  # noqa: ANN0
         mininterval=0.5,
         delay=1.0,
         file=sys.stderr,
+        bar_format=(
+            "{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s sim [{elapsed}{postfix}]"
+        ),
     )
+    time_left = TimeLeft(model)
+    start = time.perf_counter()
+
+    def update(t: float) -> None:
+        bar.set_postfix_str(time_left.text(t, time.perf_counter() - start), refresh=False)
+        bar.update(round(t, 1) - bar.n)
+
     try:
-        yield (lambda t: bar.update(round(t, 1) - bar.n)), None
+        yield update, None
     finally:
         bar.close()
 

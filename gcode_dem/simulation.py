@@ -437,6 +437,42 @@ class _Checkpointed:
 LOG_EVERY = 30.0
 
 
+class TimeLeft:
+    """Wall time left of a run from ``t0`` on (``time_left(t, wall)`` -> seconds, what they
+    cover). While printing, the work still to come is weighed by the elements deposited,
+    each counted from its deposition: a print's work grows with the part, and a constant
+    rate would put the time left of a large print at a fraction of what it is. In the
+    cooldown, the cooldown's own rate."""
+
+    def __init__(self, model: Model, t0: float = 0.0):
+        self.dep, self.t0 = model.deposition_time, t0
+        self.print_end, self.end = float(model.schedule.print_end), float(model.schedule.end)
+        self.cum_dep = np.concatenate([[0.0], np.cumsum(self.dep)])
+        self.cooling_from: tuple[float, float] | None = None  # (t, wall) at the print's end
+
+    def printed(self, t: float) -> float:
+        """Element-seconds of printing up to ``t``."""
+        t = min(t, self.print_end)
+        k = int(np.searchsorted(self.dep, t, side="right"))
+        return t * k - float(self.cum_dep[k])
+
+    def __call__(self, t: float, wall: float) -> tuple[float, str]:
+        if t < self.print_end:
+            done = self.printed(t) - self.printed(self.t0)
+            rest = self.printed(self.print_end) - self.printed(t)
+            return (wall * rest / done if done > 0 else math.nan), "of the print"
+        if self.cooling_from is None:
+            self.cooling_from = (t, wall)
+        t_c, wall_c = self.cooling_from
+        rate = (wall - wall_c) / (t - t_c) if t > t_c else math.nan
+        return rate * (self.end - t), "of the cooldown"
+
+    def text(self, t: float, wall: float) -> str:
+        """``"about 90 s of the print left"``."""
+        left, covers = self(t, wall)
+        return f"{f'about {left:.0f} s' if math.isfinite(left) else 'time'} {covers} left"
+
+
 class _ProgressLog:
     """A plain line every :data:`LOG_EVERY` s of wall time (where no progress bar shows:
     batch jobs, clusters, CI): simulated time, elements deposited, wall time, estimated
@@ -448,29 +484,7 @@ class _ProgressLog:
         self.start = _time.perf_counter()
         self.t0 = float(saved["time"]) if saved else 0.0
         self.next = self.start + LOG_EVERY
-        self.cum_dep = np.concatenate([[0.0], np.cumsum(model.deposition_time)])
-        self.cooling_from: tuple[float, float] | None = None  # (t, wall) at the print's end
-
-    def printed(self, t: float) -> float:
-        """Element-seconds of printing up to ``t``: each element counted from its
-        deposition (a print's work grows with the part: a constant rate would put the
-        time left of a large print at a fraction of what it is)."""
-        t = min(t, float(self.model.schedule.print_end))
-        k = int(np.searchsorted(self.model.deposition_time, t, side="right"))
-        return t * k - float(self.cum_dep[k])
-
-    def left(self, t: float, wall: float) -> tuple[float, str]:
-        """Wall time left, s, and what it covers."""
-        print_end, end = float(self.model.schedule.print_end), float(self.model.schedule.end)
-        if t < print_end:
-            done = self.printed(t) - self.printed(self.t0)
-            rest = self.printed(print_end) - self.printed(t)
-            return (wall * rest / done if done > 0 else math.nan), "of the print"
-        if self.cooling_from is None:
-            self.cooling_from = (t, wall)
-        t_c, wall_c = self.cooling_from
-        rate = (wall - wall_c) / (t - t_c) if t > t_c else math.nan
-        return rate * (end - t), "of the cooldown"
+        self.left = TimeLeft(model, self.t0)
 
     def __call__(self, t: float) -> None:
         if self.then is not None:
@@ -481,7 +495,6 @@ class _ProgressLog:
         self.next = now + LOG_EVERY
         end, wall = float(self.model.schedule.end), now - self.start
         done = int(np.searchsorted(self.model.deposition_time, t, side="right"))
-        left, covers = self.left(t, wall)
         cp = self.checkpointer
         last = (
             "none yet"
@@ -491,8 +504,7 @@ class _ProgressLog:
         print(
             f"gcode-dem: t = {t:.1f} of {end:.1f} s simulated, {done} of "
             f"{len(self.model.elements)} elements deposited, wall {wall:.0f} s, "
-            f"{f'about {left:.0f} s' if math.isfinite(left) else 'time'} {covers} left "
-            f"(at the rate so far), last checkpoint {last}",
+            f"{self.left.text(t, wall)} (at the rate so far), last checkpoint {last}",
             file=self.stream,
             flush=True,
         )

@@ -333,18 +333,17 @@ def test_time_left_grows_with_the_part():
     """A print's work grows with the elements deposited: half way through a uniform print
     three quarters of its element-seconds are still to come, three times the wall time so
     far (a constant rate would say once); in the cooldown, the cooldown's own rate."""
-    import io
-
     from gcode_dem import simulation
 
     model = gd.build_model(gd.rectangle(4, 10, 10))
-    log = simulation._ProgressLog(model, io.StringIO(), None, None)
+    time_left = simulation.TimeLeft(model)
     end_print, end = float(model.schedule.print_end), float(model.schedule.end)
-    left, covers = log.left(0.5 * end_print, 10.0)
+    left, covers = time_left(0.5 * end_print, 10.0)
     assert covers == "of the print" and left == pytest.approx(30.0, rel=0.05)
-    assert log.left(end_print + 10.0, 100.0)[1] == "of the cooldown"
-    left, _ = log.left(end_print + 20.0, 110.0)  # 10 s of wall per 10 s simulated
+    assert time_left(end_print + 10.0, 100.0)[1] == "of the cooldown"
+    left, _ = time_left(end_print + 20.0, 110.0)  # 10 s of wall per 10 s simulated
     assert left == pytest.approx(end - end_print - 20.0)
+    assert time_left.text(end_print + 20.0, 110.0).endswith("s of the cooldown left")
 
 
 def test_a_crash_while_writing_the_result_loses_no_stepping(tmp_path, monkeypatch, uninterrupted):

@@ -398,3 +398,28 @@ print(3 * a._rows)
         assert a.sizes["time"] == int(res.stdout) and float(a.temperature.min()) >= 300.0
     with xr.open_dataset(tmp_path / "b4.nc") as b:
         assert float(b.y.sum()) == 50.0
+
+
+def test_terminal_progress_bar_shows_the_time_left_of_the_print(monkeypatch):
+    """On a terminal the bar's time left is TimeLeft's (the print's work growing with the
+    part), not tqdm's constant-rate estimate."""
+    import argparse
+    import io
+    import time
+
+    class Terminal(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    screen = Terminal()
+    monkeypatch.setattr(sys, "stderr", screen)
+    model = gd.build_model(gd.rectangle(2, 4, 5))
+    half = 0.5 * float(model.schedule.print_end)
+    with cli._progress(argparse.Namespace(quiet=False), model) as (update, log):
+        assert log is None
+        for k in range(1, 14):  # (the bar shows after a second)
+            update(half * k / 13)
+            time.sleep(0.1)
+    shown = screen.getvalue()
+    assert "s sim [" in shown and "of the print left" in shown
+    assert "<" not in shown.split("s sim [")[-1]  # (tqdm's own remaining time is not shown)
