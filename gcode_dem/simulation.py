@@ -438,16 +438,18 @@ LOG_EVERY = 30.0
 
 
 class TimeLeft:
-    """Wall time left of a run from ``t0`` on (``time_left(t, wall)`` -> seconds, what they
-    cover). While printing, the work still to come is weighed by the elements deposited,
-    each counted from its deposition: a print's work grows with the part, and a constant
-    rate would put the time left of a large print at a fraction of what it is. In the
-    cooldown, the cooldown's own rate."""
+    """Wall time left of a run (``time_left(t, wall)`` -> seconds, what they cover), from
+    the first ``(t, wall)`` it is given on (a resumed run's start included). While
+    printing, the work still to come is weighed by the elements deposited, each counted
+    from its deposition: a print's work grows with the part, and a constant rate would put
+    the time left of a large print at a fraction of what it is. In the cooldown, the
+    cooldown's own rate."""
 
-    def __init__(self, model: Model, t0: float = 0.0):
-        self.dep, self.t0 = model.deposition_time, t0
+    def __init__(self, model: Model):
+        self.dep = model.deposition_time
         self.print_end, self.end = float(model.schedule.print_end), float(model.schedule.end)
         self.cum_dep = np.concatenate([[0.0], np.cumsum(self.dep)])
+        self.first: tuple[float, float] | None = None  # (t, wall) of the first call
         self.cooling_from: tuple[float, float] | None = None  # (t, wall) at the print's end
 
     def printed(self, t: float) -> float:
@@ -457,10 +459,13 @@ class TimeLeft:
         return t * k - float(self.cum_dep[k])
 
     def __call__(self, t: float, wall: float) -> tuple[float, str]:
+        if self.first is None:
+            self.first = (t, wall)
         if t < self.print_end:
-            done = self.printed(t) - self.printed(self.t0)
+            done = self.printed(t) - self.printed(self.first[0])
             rest = self.printed(self.print_end) - self.printed(t)
-            return (wall * rest / done if done > 0 else math.nan), "of the print"
+            elapsed = wall - self.first[1]
+            return (elapsed * rest / done if done > 0 else math.nan), "of the print"
         if self.cooling_from is None:
             self.cooling_from = (t, wall)
         t_c, wall_c = self.cooling_from
@@ -484,7 +489,8 @@ class _ProgressLog:
         self.start = _time.perf_counter()
         self.t0 = float(saved["time"]) if saved else 0.0
         self.next = self.start + LOG_EVERY
-        self.left = TimeLeft(model, self.t0)
+        self.left = TimeLeft(model)
+        self.left.first = (self.t0, 0.0)
 
     def __call__(self, t: float) -> None:
         if self.then is not None:

@@ -338,8 +338,12 @@ def test_time_left_grows_with_the_part():
     model = gd.build_model(gd.rectangle(4, 10, 10))
     time_left = simulation.TimeLeft(model)
     end_print, end = float(model.schedule.print_end), float(model.schedule.end)
+    assert np.isnan(time_left(0.0, 0.0)[0])  # (nothing done yet)
     left, covers = time_left(0.5 * end_print, 10.0)
     assert covers == "of the print" and left == pytest.approx(30.0, rel=0.05)
+    resumed = simulation.TimeLeft(model)  # from half way on: a quarter done in 10 s
+    resumed(0.5 * end_print, 100.0)
+    assert resumed(np.sqrt(0.5) * end_print, 110.0)[0] == pytest.approx(20.0, rel=0.05)
     assert time_left(end_print + 10.0, 100.0)[1] == "of the cooldown"
     left, _ = time_left(end_print + 20.0, 110.0)  # 10 s of wall per 10 s simulated
     assert left == pytest.approx(end - end_print - 20.0)
