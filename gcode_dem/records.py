@@ -736,12 +736,12 @@ class ContactRecord:
         state = {name: getattr(sub, name) for name in self._STATE}
         have = rows.write(ids, state)
         self._puts += 1
-        if self._rows.k is None or self._dirty or self._puts % PRUNE_EVERY_PUTS == 0:
+        if rows.k is None or self._dirty or self._puts % PRUNE_EVERY_PUTS == 0:
             self._dirty = True  # (and finished contacts leave at the rebuild)
             return
         join = ~have & sub._followed
         if join.any():
-            self._rows.append(ids[join], {name: v[join] for name, v in state.items()})
+            rows.append(ids[join], {name: v[join] for name, v in state.items()})
 
     # ------------------------------------------------------------------ results
     def results(self) -> dict[str, np.ndarray]:
