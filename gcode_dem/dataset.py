@@ -19,7 +19,10 @@ Public contract (later versions add to it, never rename):
 
 from __future__ import annotations
 
+import contextlib
+import sys
 import threading
+from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -116,7 +119,25 @@ Fields = dict[str, tuple[np.ndarray, str, str]]  # name -> (values (n,), units, 
 #: HDF5 is not thread-safe, even across files, and netCDF4 releases the GIL in it: every
 #: netCDF4 call of the sinks holds this lock (a frames' writer thread and a checkpoint's
 #: skeleton file crashed the process without it).
-HDF5_LOCK = threading.RLock()
+_OWN_LOCK = threading.Lock()
+
+
+@contextlib.contextmanager
+def hdf5_lock() -> Iterator[None]:
+    """Held around every netCDF4 call of the sinks: netCDF-C and HDF5 are not thread-safe.
+
+    The frame writer's thread runs beside the caller's, who may be reading another result
+    through xarray (dask's threads); once xarray is loaded, the lock its netCDF4 reads
+    take is taken too (xarray's combination of its two: it orders them, so taking them one
+    by one could deadlock with a read), so that the two never call the libraries at once.
+    """
+    with _OWN_LOCK:
+        locks = sys.modules.get("xarray.backends.locks")
+        if locks is None:
+            yield
+            return
+        with locks.combine_locks([locks.NETCDFC_LOCK, locks.HDF5_LOCK]):
+            yield
 
 
 class NetCDFSink:
@@ -128,7 +149,7 @@ class NetCDFSink:
     elements) and zlib-compressed. A full chunk row is compressed and written by a thread
     of its own while the stepping fills the other buffer (netCDF4 releases the GIL in the C
     library, so the second core does it; one write at a time, and every netCDF4 call of the
-    sinks under :data:`HDF5_LOCK`). The file lives under a temporary name until
+    sinks under :func:`hdf5_lock`). The file lives under a temporary name until
     :meth:`finish` renames it; :meth:`abort` removes it.
     """
 
@@ -154,7 +175,7 @@ class NetCDFSink:
         self.rows = self._rows = max(
             1, min(256, self.CHUNK_BYTES // max(1, n * np.dtype(dtype).itemsize))
         )  # frames per chunk
-        with HDF5_LOCK:
+        with hdf5_lock():
             self._create(n, element_coords, complevel)
         self._buffer = np.empty((self._rows, n), dtype)
         self._spare: np.ndarray | None = None  # the other buffer, once a write is in flight
@@ -240,7 +261,7 @@ class NetCDFSink:
         self, buffer: np.ndarray, k: int, lo: int, times: np.ndarray, plates: np.ndarray
     ) -> None:
         try:
-            with HDF5_LOCK:
+            with hdf5_lock():
                 self._temp[lo : lo + k, :] = buffer[:k]
                 self._nc.variables["time"][lo : lo + k] = times
                 self._plate[lo : lo + k] = plates
@@ -268,7 +289,7 @@ class NetCDFSink:
         try:
             self._flush()
             self._stop_writer()
-            with HDF5_LOCK:
+            with hdf5_lock():
                 self._write_results(element_vars, contact_vars)
                 self._nc.setncatts(attrs)
                 self._nc.close()
@@ -308,11 +329,9 @@ class NetCDFSink:
 
     def abort(self, exc: BaseException | None = None) -> None:
         """Close and remove the temporary file."""
-        import contextlib
-
         with contextlib.suppress(BaseException):
             self._stop_writer()  # (no other thread may touch the file when it closes)
-        with HDF5_LOCK, contextlib.suppress(Exception):
+        with hdf5_lock(), contextlib.suppress(Exception):
             self._nc.close()
         err = exc or RuntimeError("aborted")
         with contextlib.suppress(BaseException):

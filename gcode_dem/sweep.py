@@ -195,7 +195,10 @@ def summarize_file(path: Path, healed: float) -> dict:
     """:func:`summarize` of a saved result (read with netCDF4: no frame is read)."""
     import netCDF4
 
-    with netCDF4.Dataset(path) as nc:
+    from .dataset import hdf5_lock
+
+    # (a worker of several threads, a cluster of the user's, may write other frames meanwhile)
+    with hdf5_lock(), netCDF4.Dataset(path) as nc:
         attrs = {k: nc.getncattr(k) for k in nc.ncattrs()}
         fields = {name: np.ma.filled(nc[name][:], np.nan) for name in _READ}
     return summarize(attrs, fields, healed)

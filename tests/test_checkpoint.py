@@ -362,6 +362,10 @@ def test_a_crash_while_writing_the_result_loses_no_stepping(tmp_path, monkeypatc
 
         def finish(self, *args, **kwargs):
             if self.path == out:  # (the result, not the skeleton)
+                # the file closed, as a process that died leaves it: a handle left open
+                # would be closed by the garbage collector, in whatever thread is running,
+                # beside dask's reads of the next result (a segfault on CI)
+                self.abort()
                 raise Crash
             return original(self, *args, **kwargs)
 

@@ -423,3 +423,33 @@ def test_terminal_progress_bar_shows_the_time_left_of_the_print(monkeypatch):
     shown = screen.getvalue()
     assert "s sim [" in shown and "of the print left" in shown
     assert "<" not in shown.split("s sim [")[-1]  # (tqdm's own remaining time is not shown)
+
+
+def test_frames_written_while_xarray_reads_another_result(tmp_path):
+    """The frames' thread writes while dask's threads read another result lazily opened
+    (a notebook comparing runs, an observer reading a reference): the sinks take xarray's
+    lock on netCDF-C and HDF5 too. Without it, 'NetCDF: HDF error' or a segfault on every
+    try; in a subprocess, so that a crash fails the test; the file read back by xarray."""
+    code = f"""
+import numpy as np
+import gcode_dem as gd
+from gcode_dem.dataset import NetCDFSink
+d, n, rng = r"{tmp_path}", 20000, np.random.default_rng(0)
+r = NetCDFSink(d + "/r.nc", {{"x": (np.zeros(n), "m", "x")}})
+for k in range(3 * r._rows):
+    r.write(float(k), 300 + rng.random(n), 300.0)
+r.finish({{}}, {{"title": "r"}})
+ref = gd.open_result(d + "/r.nc")  # dask arrays: read by dask's threads
+a = NetCDFSink(d + "/a.nc", {{"x": (np.zeros(n), "m", "x")}})
+for rep in range(4):
+    for k in range(a._rows):  # a full chunk row: the frames' thread writes it now
+        a.write(float(rep * a._rows + k), 300 + 100 * rng.random(n), 300.0)
+    assert 300 < float(ref.temperature.mean()) < 301
+a.finish({{}}, {{"title": "a"}})
+print(4 * a._rows)
+"""
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr[-2000:]
+    with xr.open_dataset(tmp_path / "a.nc") as a:
+        assert a.sizes["time"] == int(res.stdout)
+        assert 300.0 <= float(a.temperature.min()) and float(a.temperature.max()) <= 400.0
