@@ -116,20 +116,20 @@ ELEMENT_ATTRS = {"units": "1", "long_name": "element index in deposition order"}
 
 Fields = dict[str, tuple[np.ndarray, str, str]]  # name -> (values (n,), units, long_name)
 
-#: HDF5 is not thread-safe, even across files, and netCDF4 releases the GIL in it: every
-#: netCDF4 call of the sinks holds this lock (a frames' writer thread and a checkpoint's
-#: skeleton file crashed the process without it).
 _OWN_LOCK = threading.Lock()
 
 
 @contextlib.contextmanager
 def hdf5_lock() -> Iterator[None]:
-    """Held around every netCDF4 call of the sinks: netCDF-C and HDF5 are not thread-safe.
+    """Held around every netCDF4 call of the sinks: netCDF-C and HDF5 are not thread-safe,
+    even across files, and netCDF4 releases the GIL in them (a frames' writer thread and a
+    checkpoint's skeleton file crashed the process without a lock).
 
     The frame writer's thread runs beside the caller's, who may be reading another result
     through xarray (dask's threads); once xarray is loaded, the lock its netCDF4 reads
     take is taken too (xarray's combination of its two: it orders them, so taking them one
     by one could deadlock with a read), so that the two never call the libraries at once.
+    (xarray is not imported for it: a run to NetCDF from the CLI needs none.)
     """
     with _OWN_LOCK:
         locks = sys.modules.get("xarray.backends.locks")
