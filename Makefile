@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test check bench bench-large bench-optimize bench-memory bench-export browser screenshots fuzz clean
+.PHONY: demo test check bench bench-large bench-million bench-optimize bench-memory bench-export browser screenshots fuzz clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -61,6 +61,11 @@ bench: $(STAMP)
 
 bench-large: $(STAMP)
 	$(BIN)/python bench/large.py
+
+# the million-element cases of issue 10, each stopped after 5 minutes (the target) if it has
+# not finished: where it got to, its peak RSS (about 20 minutes)
+bench-million: $(STAMP)
+	$(BIN)/python bench/million.py
 
 # what optimizing a 50,000-element part costs, in simulations and wall time (docs/optimize.md;
 # about 40 minutes)

@@ -58,6 +58,18 @@ def write(path: str, n_lines: int) -> None:
         fh.writelines(lines(n_lines))
 
 
+def box(path: str, height_mm: float) -> None:
+    """The 40 x 40 mm square's layers up to ``height_mm`` (0.2 mm each, solid infill): a
+    12 mm box is about a million elements."""
+    layers = round(height_mm / 0.2)
+    with open(path, "w") as fh:
+        for chunk in lines(10**12):
+            if chunk.startswith(";LAYER_CHANGE") and f";Z:{0.2 * (layers + 1):.1f}" in chunk:
+                break
+            fh.write(chunk)
+        fh.write("M104 S0\nM140 S0\nM107\nG1 Z50 F600\nM84\n")
+
+
 if __name__ == "__main__":
     write(sys.argv[1], int(sys.argv[2]) if len(sys.argv) > 2 else 1_000_000)
 
