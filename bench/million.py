@@ -59,14 +59,19 @@ def run(args: list[str], output: Path, minutes: float) -> dict:
     """One case through the CLI, stopped by SIGTERM after ``minutes``."""
     cmd = [sys.executable, "-m", "gcode_dem", *args, "-o", str(output)]
     start = time.perf_counter()
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    summary = output.with_suffix(".stdout")
+    with open(summary, "w") as out:  # (a file: a pipe nobody reads could fill and block it)
+        proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.PIPE, text=True)
     last: list[str] = []
+    said: list[str] = [""]  # its last line of another kind (an error, if it fails)
 
     def follow() -> None:
         assert proc.stderr is not None
         for line in proc.stderr:
             if PROGRESS.search(line):
                 last[:] = [line]
+            elif line.strip():
+                said[0] = line.strip()
 
     reader = threading.Thread(target=follow, daemon=True)
     reader.start()
@@ -82,12 +87,13 @@ def run(args: list[str], output: Path, minutes: float) -> dict:
     proc.returncode = os.waitstatus_to_exitcode(status)
     wall = time.perf_counter() - start
     reader.join(timeout=5)
-    stdout = proc.stdout.read() if proc.stdout else ""
+    stdout = summary.read_text()
     result = {
         "wall_s": wall,
         "peak_rss_mb": usage.ru_maxrss / 1024,
         "finished": not stopped,
         "code": proc.returncode,
+        "said": said[0],
     }
     if last:
         m = PROGRESS.search(last[0])
@@ -115,11 +121,14 @@ def main(argv: list[str] | None = None) -> int:
         for label, args in cases(Path(tmp), a.shared):
             r = run(args, Path(tmp) / "result.nc", a.minutes)
             rss = f"peak RSS {r['peak_rss_mb']:,.0f} MB"
-            if r["finished"]:
+            if r["finished"] and r["code"] == 0:
+                met = r["wall_s"] <= 300 and r["peak_rss_mb"] <= 3000
                 print(
                     f"{label}: {r.get('elements', 0):,} elements, done in {r['wall_s']:.0f} s, "
-                    f"{rss} (exit {r['code']})"
+                    f"{rss}: {'met' if met else 'not met'}"
                 )
+            elif r["finished"]:
+                print(f"{label}: failed (exit {r['code']}) after {r['wall_s']:.0f} s: {r['said']}")
             elif "reached_s" in r:
                 left = f", about {r['left_s']:,.0f} s of the print left" if r["left_s"] else ""
                 print(
@@ -132,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
                     f"{label}: stopped after {r['wall_s']:.0f} s before its first progress "
                     f"line (building the model), {rss}: not met"
                 )
-            for leftover in Path(tmp).glob("result.nc*"):
+            for leftover in Path(tmp).glob("result.*"):
                 _remove(leftover)
     return 0
 
