@@ -39,6 +39,8 @@ ALONG_PLUS, ALONG_MINUS, LEFT, RIGHT, UP, DOWN = range(6)
 N_FACES = len(FACES)
 #: An element this many times the median size is searched around on its own.
 OUTSIZED = 3.0
+#: Candidate pairs filtered at a time (their temporaries: about 100 bytes a pair).
+PAIR_BLOCK = 1 << 21
 
 # Contact kinds (issue "bonds"): neighbours along one road, adjacent roads of one layer,
 # across layers.
@@ -122,32 +124,15 @@ def find_contacts(
         extra = [(k, m) for k, near in zip(b.tolist(), found, strict=True) for m in near if m != k]
         if extra:
             pairs = np.unique(np.sort(np.vstack([pairs, np.array(extra)]), axis=1), axis=0)
-    i, j = np.sort(pairs, axis=1).T if len(pairs) else (np.empty(0, int), np.empty(0, int))
-    i = i.astype(np.int64)
-    j = j.astype(np.int64)
-
-    d = pos[j] - pos[i]
-    dz = d[:, 2]
-    dh = np.hypot(d[:, 0], d[:, 1])
-    h_mean = 0.5 * (height[i] + height[j])
-    w_mean = 0.5 * (width[i] + width[j])
-    consecutive = (elements.road[i] == elements.road[j]) & (j == i + 1)
-    level = np.abs(dz) <= tolerance * h_mean
-    stacked = np.abs(np.abs(dz) - h_mean) <= tolerance * h_mean
-    # elements further along a straight stretch of their own road are in line behind their
-    # road neighbours: they would only take a side face from an adjacent road's element
-    # (across a hairpin, where the road doubles back, they do touch)
-    gap = (j - i).astype(float)
-    in_line = np.hypot(dh, dz) >= 0.9 * gap * elements.spacing[i]
-    near_in_road = (elements.road[i] == elements.road[j]) & ~consecutive & in_line
-    touch = consecutive | (
-        ~near_in_road
-        & (
-            (level & (dh <= w_mean * (1 + tolerance)))
-            | (stacked & (dh <= 0.5 * w_mean * (1 + tolerance)))
-        )
-    )
-    i, j, d, dz, dh, consecutive, level = (a[touch] for a in (i, j, d, dz, dh, consecutive, level))
+    # the candidates (some 15 an element) filtered a block at a time: their temporaries
+    # would otherwise be the peak of the whole run (2.3 GB for 1.2 million elements)
+    blocks = [
+        _touching(elements, width, tolerance, pairs[k : k + PAIR_BLOCK])
+        for k in range(0, len(pairs), PAIR_BLOCK)
+    ] or [_touching(elements, width, tolerance, np.empty((0, 2), np.int64))]
+    del pairs
+    i, j, d, dz, dh, consecutive, level = (np.concatenate([b[k] for b in blocks]) for k in range(7))
+    del blocks
     vertical = ~consecutive & ~level
 
     face_i = _horizontal_face(elements, i, d)
@@ -177,6 +162,38 @@ def find_contacts(
         kind=kind[order],
         plate=plate,
     )
+
+
+def _touching(
+    elements: Elements, width: np.ndarray, tolerance: float, pairs: np.ndarray
+) -> tuple[np.ndarray, ...]:
+    """Of candidate ``pairs`` those that touch (rules 2-4): ``i < j``, the displacement
+    ``d`` from ``i`` to ``j``, its ``dz`` and horizontal ``dh``, whether they are road
+    neighbours and whether on one level."""
+    pos, height = elements.position, elements.height
+    i, j = np.sort(pairs, axis=1).T.astype(np.int64)
+    d = pos[j] - pos[i]
+    dz = d[:, 2]
+    dh = np.hypot(d[:, 0], d[:, 1])
+    h_mean = 0.5 * (height[i] + height[j])
+    w_mean = 0.5 * (width[i] + width[j])
+    consecutive = (elements.road[i] == elements.road[j]) & (j == i + 1)
+    level = np.abs(dz) <= tolerance * h_mean
+    stacked = np.abs(np.abs(dz) - h_mean) <= tolerance * h_mean
+    # elements further along a straight stretch of their own road are in line behind their
+    # road neighbours: they would only take a side face from an adjacent road's element
+    # (across a hairpin, where the road doubles back, they do touch)
+    gap = (j - i).astype(float)
+    in_line = np.hypot(dh, dz) >= 0.9 * gap * elements.spacing[i]
+    near_in_road = (elements.road[i] == elements.road[j]) & ~consecutive & in_line
+    touch = consecutive | (
+        ~near_in_road
+        & (
+            (level & (dh <= w_mean * (1 + tolerance)))
+            | (stacked & (dh <= 0.5 * w_mean * (1 + tolerance)))
+        )
+    )
+    return tuple(a[touch] for a in (i, j, d, dz, dh, consecutive, level))
 
 
 def _outsized(width: np.ndarray, height: np.ndarray, spacing: np.ndarray) -> np.ndarray:

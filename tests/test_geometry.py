@@ -154,3 +154,26 @@ def test_adjacent_real_roads_touch_across():
     assert np.allclose(np.abs(pos[c.second[across], 1] - pos[c.first[across], 1]), 0.45e-3)
     assert np.allclose(pos[c.second[across], 0], pos[c.first[across], 0])
     assert np.all(c.kind[~across] == 0) and (~across).sum() == 38  # road neighbours
+
+
+def test_contacts_do_not_depend_on_how_the_candidates_are_cut(monkeypatch):
+    """The candidate pairs are filtered a block at a time (the peak memory of big parts):
+    a real slicer file's contacts are the same with blocks of 1,000 pairs as in one."""
+    from conftest import CORPUS
+
+    from gcode_dem import contacts
+    from gcode_dem.elements import bead_width
+
+    path = CORPUS / "prusa_cube20_lh0.4_abs_rect20.gcode"
+    if not path.is_file():
+        pytest.skip(f"{path} is not here")
+    elements = place_elements(gd.read_gcode(path))
+    width = bead_width(elements)
+    runs = []
+    for block in (1 << 40, 1000):
+        monkeypatch.setattr(contacts, "PAIR_BLOCK", block)
+        runs.append(contacts.find_contacts(elements, 0.25, width))
+    one, cut = runs
+    assert len(one.first) > 100_000
+    for name in ("first", "second", "face_first", "face_second", "kind", "plate"):
+        np.testing.assert_array_equal(getattr(one, name), getattr(cut, name))
