@@ -128,8 +128,8 @@ def find_contacts(
     # would otherwise be the peak of the whole run (2.3 GB for 1.2 million elements)
     blocks = [
         _touching(elements, width, tolerance, pairs[k : k + PAIR_BLOCK])
-        for k in range(0, len(pairs), PAIR_BLOCK)
-    ] or [_touching(elements, width, tolerance, np.empty((0, 2), np.int64))]
+        for k in range(0, max(len(pairs), 1), PAIR_BLOCK)  # (one block, empty, if none)
+    ]
     del pairs
     i, j, d, dz, dh, consecutive, level = (np.concatenate([b[k] for b in blocks]) for k in range(7))
     del blocks
