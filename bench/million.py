@@ -2,7 +2,7 @@
 bonds on, each at most ``--minutes`` of wall time (5 by default: the target).
 
 - a generated 100 x 100 x 100 rectangle (``gcode-dem rectangle``);
-- the Cura UltiGCode tensile plate of ``../shared/gcode`` (0.1 mm layers), if it is there;
+- the Cura UltiGCode tensile plate of ``../shared/gcode`` (0.2 mm layers), if it is there;
 - a PrusaSlicer-like 40 x 40 x 12 mm box, 100 % rectilinear infill, 0.2 mm layers
   (``prusa_like.box``, about a million elements).
 
