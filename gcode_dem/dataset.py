@@ -133,10 +133,11 @@ def hdf5_lock() -> Iterator[None]:
     """
     with _OWN_LOCK:
         locks = sys.modules.get("xarray.backends.locks")
-        if locks is None:
-            yield
-            return
-        with locks.combine_locks([locks.NETCDFC_LOCK, locks.HDF5_LOCK]):
+        try:
+            theirs = locks.combine_locks([locks.NETCDFC_LOCK, locks.HDF5_LOCK])
+        except AttributeError:  # (xarray not loaded, or its locks laid out otherwise)
+            theirs = contextlib.nullcontext()
+        with theirs:
             yield
 
 
