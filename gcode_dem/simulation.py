@@ -439,17 +439,17 @@ LOG_EVERY = 30.0
 
 class TimeLeft:
     """Wall time left of a run (``time_left(t, wall)`` -> seconds, what they cover), from
-    the first ``(t, wall)`` it is given on (a resumed run's start included). While
+    ``first`` on, or the first ``(t, wall)`` it is given (a resumed run's start included). While
     printing, the work still to come is weighed by the elements deposited, each counted
     from its deposition: a print's work grows with the part, and a constant rate would put
     the time left of a large print at a fraction of what it is. In the cooldown, the
     cooldown's own rate."""
 
-    def __init__(self, model: Model):
+    def __init__(self, model: Model, first: tuple[float, float] | None = None):
         self.dep = model.deposition_time
         self.print_end, self.end = float(model.schedule.print_end), float(model.schedule.end)
         self.cum_dep = np.concatenate([[0.0], np.cumsum(self.dep)])
-        self.first: tuple[float, float] | None = None  # (t, wall) of the first call
+        self.first = first  # (t, wall) counted from: the first call's by default
         self.cooling_from: tuple[float, float] | None = None  # (t, wall) at the print's end
 
     def printed(self, t: float) -> float:
@@ -489,8 +489,7 @@ class _ProgressLog:
         self.start = _time.perf_counter()
         self.t0 = float(saved["time"]) if saved else 0.0
         self.next = self.start + LOG_EVERY
-        self.left = TimeLeft(model)
-        self.left.first = (self.t0, 0.0)
+        self.left = TimeLeft(model, first=(self.t0, 0.0))
 
     def __call__(self, t: float) -> None:
         if self.then is not None:
