@@ -76,12 +76,35 @@ def passes(monkeypatch):
     return codes
 
 
-def test_compiled_fast_set_gives_numpys_results(passes):
+@pytest.fixture
+def brought_back(monkeypatch):
+    """How many times the records' own code brought contacts back on a reheat, by run."""
+    counts: list[int] = []
+    inner = ContactRecord.prepare
+
+    def prepare(self, before, after, risen):  # noqa: ANN001, ANN202
+        followed = int(self._followed.sum())
+        out = inner(self, before, after, risen)
+        counts[-1] += int(self._followed.sum()) > followed
+        return out
+
+    monkeypatch.setattr(ContactRecord, "prepare", prepare)
+    return counts
+
+
+def test_compiled_fast_set_gives_numpys_results(passes, brought_back):
     """Six layers: later layers reheat earlier elements above Tg, which brings their
-    contacts back (the records' own code takes those record steps), and the rest
-    compiled, a macro step's fast set in one pass."""
-    a, b = _both(gd.rectangle(6, 8, 8))
+    contacts back (in the compiled loop too, the rows having room), the rebuilds of the
+    followed rows left to the records' own code, and the rest compiled, a macro step's
+    fast set in one pass."""
+    tp = gd.rectangle(6, 8, 8)
+    runs = []
+    for limit in (NEVER, ALWAYS):
+        brought_back.append(0)
+        runs.append(gd.simulate(tp, gd.Parameters(method="multirate", compiled_min_elements=limit)))
+    a, b = runs
     _assert_same(a, b)
+    assert brought_back[0] > 0 and brought_back[1] == 0, brought_back
     done, left = passes[compiled._DONE], passes[compiled._RECORD]
     assert done > 10 and 0 < left
     for ds in (a, b):

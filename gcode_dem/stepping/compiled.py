@@ -4,18 +4,20 @@
 records 40 more a record step; on multirate's fast set (about 1,300 elements, 5,000
 followed contacts) and on parts of a few thousand elements that per-call overhead is most
 of the time. This module does the same arithmetic in the same order in compiled loops (the
-temperatures come out bitwise the same). What only the records' own code does, the
-contacts a reheated element brings back and a rebuild of the followed rows
-(:meth:`ContactRecord.prepare`), runs before such a record step: the loop stops there and
-:func:`record_step` takes it. Loaded by :func:`gcode_dem.stepping.explicit.load_compiled`,
-only for parts of ``compiled_min_elements`` or more: numba's import and the load of the
-cached machine code cost a few tenths of a second (docs/performance.md).
+temperatures come out bitwise the same), the contacts a reheated element brings back
+included. What only the records' own code does, a rebuild of the followed rows or room
+for more of them (:meth:`ContactRecord.prepare`), runs before such a record step: the loop
+stops there and :func:`record_step` takes it. Loaded by
+:func:`gcode_dem.stepping.explicit.load_compiled`, only for parts of
+``compiled_min_elements`` or more: numba's import and the load of the cached machine code
+cost a few tenths of a second (docs/performance.md).
 
 The arrays go in as tuples: ``op`` (the operator: CSR ``indptr, indices, data``, ``dt/C``,
 ``diag, gp, fixed, lin, quad``), ``el`` (the element record's running minimum, reheat
 peak, above-Tg flag, time above Tg, last fall below it) and ``con`` (the contact record's
 element -> contacts index, formation times, followed flags, the followed rows' float block,
-above flags, contact ids and interface weights, last fall below the threshold, ever above).
+above flags, contact ids and interface weights, last fall below the threshold, ever above,
+and for the reheats the contacts' ends, weights, full state arrays and rows).
 """
 
 from __future__ import annotations
@@ -55,17 +57,51 @@ def _increment(out, op, T, plate, s, n):
 
 
 @numba.njit(**_NJIT)
-def _needs_python(after, above, tg, con, n):
-    """Whether an element rising above Tg brings back contacts that are not followed (the
-    record's own code appends them)."""
+def _bring_back(before, after, above, tg, con, rate, rk, n):
+    """ContactRecord.prepare's reheats: the contacts an element rising above Tg brings
+    back join the followed rows after the last (in the order of their ids, their interface
+    temperature of the step's start); False, nothing changed, where they would not fit
+    (the record's own code then makes room)."""
     elem_ptr, of_element, formed_time, followed = con[0], con[1], con[2], con[3]
+    count = 0  # (a contact between two risen elements counted twice: an upper bound)
+    for j in range(n):
+        if not above[j] and after[j] >= tg:
+            for q in range(elem_ptr[j], elem_ptr[j + 1]):
+                c = of_element[q]
+                count += not followed[c] and not math.isnan(formed_time[c])
+    if count == 0:
+        return True
+    k = rk[1]
+    if k + count > rk[2]:
+        return False
+    back = np.empty(count, np.int64)
+    count = 0
     for j in range(n):
         if not above[j] and after[j] >= tg:
             for q in range(elem_ptr[j], elem_ptr[j + 1]):
                 c = of_element[q]
                 if not followed[c] and not math.isnan(formed_time[c]):
-                    return True
-    return False
+                    followed[c] = True
+                    back[count] = c
+                    count += 1
+    back = np.sort(back[:count])
+    block, rows_above, rows_idx, p_ind, p_dat = con[4], con[5], con[6], con[7], con[8]
+    first, second, weight, full, full_above, row_of = con[11]
+    peak, time_above, integral, rate_prev, log_rate_prev, tif = full
+    for i in range(count):
+        c, r = back[i], k + i
+        fa, fb, w = first[c], second[c], weight[c]
+        t_i = before[fb] + w * (before[fa] - before[fb])
+        log_r = _log_rate(t_i, rate)
+        tif[c], log_rate_prev[c], rate_prev[c] = t_i, log_r, math.exp(log_r)
+        rows_idx[r], row_of[c] = c, r
+        block[0, r], block[1, r], block[2, r] = peak[c], time_above[c], integral[c]
+        block[3, r], block[4, r], block[5, r] = rate_prev[c], log_r, t_i
+        rows_above[r] = full_above[c]
+        p_ind[2 * r], p_ind[2 * r + 1] = fa, fb
+        p_dat[2 * r], p_dat[2 * r + 1] = w, 1.0 - w
+    rk[1] = k + count
+    return True
 
 
 @numba.njit(**_NJIT)
@@ -119,7 +155,7 @@ def _healing(t_a, r0, lr0, dt, rate):
 @numba.njit(**_NJIT)
 def _contact_step(t0, dt, after, con, thr, rate, h0, k):
     """ContactRecord.step on its followed rows, nothing coming back."""
-    rows_f, rows_above, rows_idx, p_ind, p_dat, last_below, ever_above = con[4:]
+    rows_f, rows_above, rows_idx, p_ind, p_dat, last_below, ever_above = con[4:11]
     peak, time_above, integral, rate_prev, log_rate_prev, tif = rows_f
     for r in range(k):
         t_a = 0.0
@@ -234,7 +270,7 @@ def _element_step_q(t0, dt, before, mid, after, el, tg, tol, n):
 @numba.njit(**_NJIT)
 def _contact_step_q(t0, dt, mid, after, con, thr, rate, h0, k):
     """ContactRecord.step with ``mid`` (its _quadratic_rows), nothing coming back."""
-    rows_f, rows_above, rows_idx, p_ind, p_dat, last_below, ever_above = con[4:]
+    rows_f, rows_above, rows_idx, p_ind, p_dat, last_below, ever_above = con[4:11]
     peak, time_above, integral, rate_prev, log_rate_prev, tif = rows_f
     for r in range(k):
         t_a = 0.0
@@ -333,8 +369,12 @@ def _steps(i_start, m, offsets, plate, t_ref, op, T, n, scratch, stride, rec):
         if (i + 1) % stride == 0 or i == m - 1:
             first = i - i % stride
             t0, span = t_ref + offsets[first], offsets[i + 1] - offsets[first]
-            if flags[1] and (not flags[2] or _needs_python(T, rec[1][2], rec[2][0], rec[3], n)):
-                return i
+            if flags[1]:
+                rate = (rec[4][1], rec[4][2], rec[4][3], rec[4][4])
+                if not flags[2] or not _bring_back(
+                    rec_before, T, rec[1][2], rec[2][0], rec[3], rate, rec[5], n
+                ):
+                    return i
             _record_step(t0, span, rec_before, T, n, *rec)
     return m
 
@@ -419,7 +459,15 @@ def record_activate(
 
 _F, _I, _B = np.zeros(0), np.zeros(0, np.int64), np.zeros(0, bool)
 _NO_EL = (_F, _F, _B, _F, _F)
-_NO_CON = (_I, _I, _F, _B, np.zeros((6, 0)), _B, _I, _I, _F, _F, _B)
+_NO_CON = (
+    *(_I, _I, _F, _B, np.zeros((6, 0)), _B, _I, _I, _F, _F, _B),
+    (_I, _I, _F, (_F,) * 6, _B, _I),
+)
+
+
+def _no_rows() -> np.ndarray:
+    """``(h0, k, capacity)`` of a record without usable rows."""
+    return np.zeros(3, np.int64)
 
 
 def _record_args(record: ElementRecord | None) -> tuple | None:
@@ -427,7 +475,7 @@ def _record_args(record: ElementRecord | None) -> tuple | None:
     usable), or None where its own code must take every record step (Tg no longer
     followed, a bonding threshold other than Tg)."""
     if record is None:
-        return ((False, False, False), _NO_EL, (0.0, 0.0), _NO_CON, (0.0,) * 5, (0, 0))
+        return ((False, False, False), _NO_EL, (0.0, 0.0), _NO_CON, (0.0,) * 5, _no_rows())
     if not record.tracking_tg:
         return None
     el = (
@@ -440,12 +488,12 @@ def _record_args(record: ElementRecord | None) -> tuple | None:
     el_s = (record.tg, record.tolerance)
     c = record.contacts
     if c is None:
-        return ((True, False, False), el, el_s, _NO_CON, (0.0,) * 5, (0, 0))
+        return ((True, False, False), el, el_s, _NO_CON, (0.0,) * 5, _no_rows())
     if c.threshold != record.tg:
         return None
     rows = c._rows
     if rows.k is None or c._dirty:  # rebuilt by the record's own code at its next step
-        return ((True, True, False), el, el_s, _NO_CON, (0.0,) * 5, (0, 0))
+        return ((True, True, False), el, el_s, _NO_CON, (0.0,) * 5, _no_rows())
     con = (
         c._element_ptr,
         c._of_element,
@@ -458,9 +506,11 @@ def _record_args(record: ElementRecord | None) -> tuple | None:
         rows._p_data,
         c.last_below,
         c.ever_above,
+        (c.first, c.second, c.weight, tuple(getattr(c, name) for name in _FLOATS))
+        + (c._above, rows.row_of),
     )
     con_s = (c.threshold, *_rate_args(c.rate))
-    return ((True, True, True), el, el_s, con, con_s, (c._h0, rows.k))
+    return ((True, True, True), el, el_s, con, con_s, np.array([c._h0, rows.k, rows.capacity]))
 
 
 def record_step(
@@ -599,8 +649,9 @@ def _fast_run(
         n = state[_N_ACT]
         ops = (csr[0], csr[1], csr[2], dtw, diag_f, gp_f, fixed, b1, b2)
         sc = (scratch[0, :n], scratch[1, :n], scratch[2, :n], scratch[3, :n], scratch[4, :n])
-        rec_k = (rec[0], rec[1], rec[2], rec[3], rec[4], (rec[5][0], state[_ROWS_K]))
-        i = _steps(state[_STEP], n_sub, offsets, plate, t0, ops, tf, n, sc, stride, rec_k)
+        rec[5][1] = state[_ROWS_K]  # (the activations' rows, and the reheats' after them)
+        i = _steps(state[_STEP], n_sub, offsets, plate, t0, ops, tf, n, sc, stride, rec)
+        state[_ROWS_K] = rec[5][1]
         if i < n_sub:
             state[_STEP] = i
             return _RECORD
@@ -864,6 +915,8 @@ class CompiledHeun:
         i = 0
         while i < m:
             i = _steps(i, m, offsets, plate, float(t_ref), ops, T, n, scratch, RECORD_STRIDE, rec)
+            if rec[0][2]:  # (the rows the reheats brought back)
+                record.contacts._rows.k = int(rec[5][1])
             if i < m:
                 first = i - i % RECORD_STRIDE
                 span = float(offsets[i + 1] - offsets[first])
