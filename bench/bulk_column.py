@@ -7,6 +7,9 @@ H / 0.25 s top steps. Against TR-BDF2 at 5 ms for the whole column, every second
 
 - ``lagged``: each side sees the other's last value (zero-order hold), both implicit, the
   energy they disagree on paid into the bulk's next step;
+- ``predicted``: as multirate couples its fast and slow sets, the top first, seeing the
+  bulk's interface value along its change over the last span continued, then the bulk
+  seeing the top's mean, the energy they disagree on put into the top's interface element;
 - ``implicit-1`` / ``implicit-2``: the same flux on both sides (conservative), solved by
   passes over the top until the bulk's interface value settles: the top sees the bulk's end
   value (backward-Euler bulk) or its linear interpolant (trapezoidal bulk).
@@ -77,6 +80,7 @@ def two_level(
     the interface value by the secant method instead of plain passes)."""
     m = round(H / H_TOP)
     T, t, na, out, passes, owed = np.zeros(N), 0.0, 0, {}, [], np.zeros(N)
+    last_start = None  # (predicted) the column at the last span's start
     while t < END - 1e-9:
         tc, na = t, deposit(T, na, t)
         nbulk = max(0, int(np.searchsorted(DEP, tc - AGE, side="left")) - RINGS)
@@ -85,6 +89,8 @@ def two_level(
         T0, na0 = T.copy(), na
         b0 = T0[nbulk - 1] if nbulk else 0.0
         b_end, last = b0, None
+        if coupling == "predicted" and nbulk and last_start is not None:
+            b_end = 2 * b0 - last_start[nbulk - 1]
         for done in range(1, 61):  # noqa: B007 - the passes taken, read after the loop
             T[:], na, s_int, frames = T0, na0, 0.0, {}
             for k in range(m):
@@ -93,7 +99,8 @@ def two_level(
                 if nbulk:  # the bulk's interface value the top sees over this step
                     mid = (k + 0.5) / m
                     # (lagged: one pass, b_end is still b0, the last value)
-                    f[0] += K * (b0 + mid * (b_end - b0) if coupling == "implicit-2" else b_end)
+                    ramp = coupling in ("implicit-2", "predicted")
+                    f[0] += K * (b0 + mid * (b_end - b0) if ramp else b_end)
                 xm, xe = trbdf2(laplacian(na)[nbulk:, nbulk:], f, T[nbulk:na], H_TOP)
                 if nbulk:
                     s_int += H_TOP * (Q0 * (T[nbulk] + xm[0]) + Q1 * xe[0])
@@ -114,6 +121,12 @@ def two_level(
                 )
             elif coupling == "implicit-1":  # backward Euler: its flux is the top's
                 xb = spla.spsolve((sp.diags(cap / H) + Lb).tocsc(), cap / H * T0[:nbulk] + fb)
+            elif coupling == "predicted":  # TR-BDF2, the disagreement put into the top
+                xmb, xb = trbdf2(Lb, fb, T0[:nbulk], H)
+                took = K * s_int - H * K * (Q0 * (T0[nbulk - 1] + xmb[-1]) + Q1 * xb[-1])
+                gave = K * (s_int - H * 0.5 * (b0 + b_end))
+                T[nbulk] -= (took - gave) / C
+                break
             else:  # lagged: TR-BDF2, the energy in disagreement paid next span
                 fb += owed[:nbulk] / H
                 xmb, xb = trbdf2(Lb, fb, T0[:nbulk], H)
@@ -131,6 +144,7 @@ def two_level(
             else:
                 last, b_end = (b_end, residual), xb[-1]
         passes.append(done)
+        last_start = T0
         if nbulk:
             T[:nbulk] = xb
             for key, frame in frames.items():
@@ -148,6 +162,7 @@ def main() -> None:
     print(f"{'coupling':<19} {'H':>5} {'worst':>9} {'passes':>7} {'sum vs ref':>10}")
     for coupling, secant in (
         ("lagged", False),
+        ("predicted", False),
         ("implicit-1", False),
         ("implicit-2", False),
         ("implicit-2", True),
