@@ -459,10 +459,8 @@ def record_activate(
 
 _F, _I, _B = np.zeros(0), np.zeros(0, np.int64), np.zeros(0, bool)
 _NO_EL = (_F, _F, _B, _F, _F)
-_NO_CON = (
-    *(_I, _I, _F, _B, np.zeros((6, 0)), _B, _I, _I, _F, _F, _B),
-    (_I, _I, _F, (_F,) * 6, _B, _I),
-)
+_NO_CON = (_I, _I, _F, _B, np.zeros((6, 0)), _B, _I, _I, _F, _F, _B)
+_NO_CON += ((_I, _I, _F, (_F,) * 6, _B, _I),)  # (what the reheats take)
 
 
 def _no_rows() -> np.ndarray:
@@ -494,6 +492,7 @@ def _record_args(record: ElementRecord | None) -> tuple | None:
     rows = c._rows
     if rows.k is None or c._dirty:  # rebuilt by the record's own code at its next step
         return ((True, True, False), el, el_s, _NO_CON, (0.0,) * 5, _no_rows())
+    full = tuple(getattr(c, name) for name in _FLOATS)  # (the reheats' state)
     con = (
         c._element_ptr,
         c._of_element,
@@ -506,8 +505,7 @@ def _record_args(record: ElementRecord | None) -> tuple | None:
         rows._p_data,
         c.last_below,
         c.ever_above,
-        (c.first, c.second, c.weight, tuple(getattr(c, name) for name in _FLOATS))
-        + (c._above, rows.row_of),
+        (c.first, c.second, c.weight, full, c._above, rows.row_of),
     )
     con_s = (c.threshold, *_rate_args(c.rate))
     return ((True, True, True), el, el_s, con, con_s, np.array([c._h0, rows.k, rows.capacity]))
