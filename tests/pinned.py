@@ -10,7 +10,9 @@ up to 6e-5 K; and when the cooldown's records went to 4 pieces a step; and when 
 contact a sub-record left kept its one row: two multirate bond times of the Bambu Studio
 sample 0.024 / 0.035 s -> 0.0008 / 0.0003 s off Euler at 0.5 ms; and when multirate's
 macro-step records located crossings on the slow elements' quadratic: the multirate cases'
-bond times and times above Tg by up to 0.07 s, closer to the fine references)."""
+bond times and times above Tg by up to 0.07 s, closer to the fine references; and when the
+slow set's conjugate gradients went to 1e-7: the multirate cases' elements up to 0.6 mK,
+their bond times up to 0.3 ms)."""
 
 from __future__ import annotations
 

@@ -62,9 +62,11 @@ from .kernels import (
 from .problem import Observers, Problem
 from .state import State
 
-#: Relative residual of the slow set's conjugate-gradient solves (within 6e-5 K of 1e-10's
-#: on a 10,000-element block; 1e-7: 6e-4 K).
-SLOW_CG_TOLERANCE = 1e-8
+#: Relative residual of the slow set's conjugate-gradient solves: on the 24,500-element
+#: block 1e-7 moves the frames by 0.9 mK and bond times by 6 ms from 1e-8's, for a fifth
+#: fewer products (1e-6: 6 mK, 0.14 s; docs/performance.md). Their residual is put back,
+#: so the energy balance closes at any tolerance.
+SLOW_CG_TOLERANCE = 1e-7
 #: ``multirate_step`` and ``hot_window`` left at None: these many stability limits of the
 #: part, at most the values measured on 0.4 mm elements (docs/performance.md).
 MACRO_STEP_LIMITS, MACRO_STEP_MAX = 6.0, 0.25
