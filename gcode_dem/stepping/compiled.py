@@ -85,23 +85,34 @@ def _bring_back(before, after, above, tg, con, rate, rk, n):
                     back[count] = c
                     count += 1
     back = np.sort(back[:count])
-    block, rows_above, rows_idx, p_ind, p_dat = con[4], con[5], con[6], con[7], con[8]
     first, second, weight, full, full_above, row_of = con[11]
     peak, time_above, integral, rate_prev, log_rate_prev, tif = full
+    rows = (con[4], con[5], con[6], row_of, con[7], con[8])
     for i in range(count):
         c, r = back[i], k + i
         fa, fb, w = first[c], second[c], weight[c]
         t_i = before[fb] + w * (before[fa] - before[fb])
         log_r = _log_rate(t_i, rate)
-        tif[c], log_rate_prev[c], rate_prev[c] = t_i, log_r, math.exp(log_r)
-        rows_idx[r], row_of[c] = c, r
-        block[0, r], block[1, r], block[2, r] = peak[c], time_above[c], integral[c]
-        block[3, r], block[4, r], block[5, r] = rate_prev[c], log_r, t_i
-        rows_above[r] = full_above[c]
-        p_ind[2 * r], p_ind[2 * r + 1] = fa, fb
-        p_dat[2 * r], p_dat[2 * r + 1] = w, 1.0 - w
+        got = (peak[c], time_above[c], integral[c], full_above[c], log_r, t_i)
+        _put_row(r, c, fa, fb, w, got, rows)
+        tif[c], log_rate_prev[c], rate_prev[c] = t_i, log_r, con[4][3, r]
     rk[1] = k + count
     return True
+
+
+@numba.njit(**_NJIT)
+def _put_row(r, c, fa, fb, w, got, rows):
+    """Row ``r`` of the followed rows for contact ``c`` (ends ``fa, fb``, weight ``w``),
+    ``got`` its peak, time above, integral, above flag, ln rate and interface temperature
+    (FollowedRows._put_rows of one row; ``rows`` as :func:`_activate` takes them)."""
+    block, rows_above, rows_idx, row_of, p_ind, p_dat = rows
+    peak, time_above, integral, above, log_r, tif = got
+    rows_idx[r], row_of[c] = c, r
+    block[0, r], block[1, r], block[2, r] = peak, time_above, integral
+    block[3, r], block[4, r], block[5, r] = math.exp(log_r), log_r, tif
+    rows_above[r] = above
+    p_ind[2 * r], p_ind[2 * r + 1] = fa, fb
+    p_dat[2 * r], p_dat[2 * r + 1] = w, 1.0 - w
 
 
 @numba.njit(**_NJIT)
@@ -399,8 +410,6 @@ def _activate(a, b, T, time, el, tg, ends, c_arr, thr, rate, rows, k):
     el_min, el_above = el
     by_second, second_ptr, first, second, weight = ends
     formed_time, cover, ever_above, followed, hot, time_above_full, integral_full = c_arr
-    block, rows_above, rows_idx, row_of, p_ind, p_dat = rows
-    peak, time_above, integral, rate_prev, log_rate_prev, tif_rows = block
     for j in range(a, b):
         el_above[j] = T[j] >= tg
         el_min[j] = T[j]
@@ -415,17 +424,8 @@ def _activate(a, b, T, time, el, tg, ends, c_arr, thr, rate, rows, k):
         cover[c] = T[fa]
         ever_above[c] = ever_above[c] or above
         followed[c] = True
-        r = k + q - second_ptr[a]
-        rows_idx[r], row_of[c] = c, r
-        peak[r], time_above[r], integral[r] = tif, time_above_full[c], integral_full[c]
-        rows_above[r], rate_prev[r], log_rate_prev[r], tif_rows[r] = (
-            above,
-            math.exp(log_r),
-            log_r,
-            tif,
-        )
-        p_ind[2 * r], p_ind[2 * r + 1] = fa, fb
-        p_dat[2 * r], p_dat[2 * r + 1] = w, 1.0 - w
+        got = (tif, time_above_full[c], integral_full[c], above, log_r, tif)
+        _put_row(k + q - second_ptr[a], c, fa, fb, w, got, rows)
 
 
 def _rate_args(rate: HealingRate) -> tuple[float, float, float, float]:
