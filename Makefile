@@ -41,7 +41,7 @@ browser:
 	  echo "note: could not install chromium and chromium-driver with apt-get"
 
 test: $(STAMP) browser
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n 2 --dist loadgroup
 
 # the README's pictures (docs/images), from a fresh run of the Prusa sample
 screenshots: $(STAMP) browser

@@ -77,6 +77,7 @@ def independent_metrics(path, percentile=95.0):
 
 
 # --------------------------------------------------------------------------- physics
+@pytest.mark.xdist_group("tower")
 def test_tower_is_cooled_and_the_base_left_alone(tower, parts):
     r, out = tower
     before = r.before
@@ -97,6 +98,7 @@ def test_tower_is_cooled_and_the_base_left_alone(tower, parts):
         assert healing[L] >= 0.4 - 0.005, (L, healing[L])
 
 
+@pytest.mark.xdist_group("plate")
 def test_weak_plate_is_healed_by_shorter_layers_or_a_hotter_nozzle(plate):
     r, out = plate
     b, a = r.before, r.after
@@ -113,6 +115,7 @@ def test_weak_plate_is_healed_by_shorter_layers_or_a_hotter_nozzle(plate):
     assert a.print_time < b.print_time  # (here: faster layers heal, and print sooner)
 
 
+@pytest.mark.xdist_group("plate")
 def test_speed_priority_prints_sooner_than_quality(parts, plate):
     quality, _ = plate
     fast = optimize(parts["plate"], None, min_healing=0.6, priority="speed")
@@ -162,7 +165,9 @@ def _strip(line: str, letter: str) -> str:
     return re.sub(rf"\s*{letter}[-+]?[0-9.]+", "", line.split(";")[0]).rstrip()
 
 
-@pytest.mark.parametrize("case", ["tower", "plate"])
+@pytest.mark.parametrize(
+    "case", [pytest.param(c, marks=pytest.mark.xdist_group(c)) for c in ("tower", "plate")]
+)
 def test_only_allowed_lines_change(case, parts, request):
     r, out = request.getfixturevalue(case)
     a = parts[case].read_text().splitlines()
@@ -197,6 +202,7 @@ def test_only_allowed_lines_change(case, parts, request):
         assert changed >= 3 and inserted >= 2
 
 
+@pytest.mark.xdist_group("tower")
 def test_geometry_is_unchanged(tower, parts):
     _, out = tower
     ea, eb = (place_elements(read_gcode(p)) for p in (parts["tower"], out))
@@ -207,6 +213,7 @@ def test_geometry_is_unchanged(tower, parts):
         np.testing.assert_array_equal(getattr(ca, name), getattr(cb, name))
 
 
+@pytest.mark.xdist_group("tower")
 def test_report_dataset_and_figure(tower, tmp_path):
     r, _ = tower
     ds = r.to_dataset()
