@@ -413,6 +413,16 @@ class FollowedRows:
         np.take(self.pair_weights, ids, axis=0, out=pairs[1], mode="clip")
 
 
+def _grouped(keys: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """``keys``' stable order and where each value's run starts in it (``n + 1`` entries,
+    keys in ``0 .. n-1``): a radix sort when the keys fit in 16 bits (a few times faster
+    than the merge sort of int64 keys, the same order)."""
+    small = keys.astype(np.uint16) if n <= 1 << 16 else keys
+    ptr = np.zeros(n + 1, np.int64)
+    np.cumsum(np.bincount(keys, minlength=n), out=ptr[1:])
+    return np.argsort(small, kind="stable"), ptr
+
+
 #: What a followed row keeps of the last step.
 _FRESH = ("_tif", "_rate_prev", "_log_rate_prev")
 #: Per-contact arrays outside the followed rows' state that a sub-record carries.
@@ -461,31 +471,29 @@ class ContactRecord:
         n = int(max(self.first.max(initial=-1), self.second.max(initial=-1)) + 1)
         self._setup(max(n, n_elements or 0), m)
 
-    def _setup(self, n: int, m: int) -> None:
+    def _setup(self, n: int, m: int, state: bool = True) -> None:
+        """Indexes of ``n`` elements' ``m`` contacts; with ``state``, their state as new
+        (:meth:`take` sets it itself)."""
         pair_elements = np.stack([self.first, self.second], axis=1)
         pair_weights = np.stack([self.weight, 1.0 - self.weight], axis=1)
-        self.formed_time = np.full(m, np.nan)
-        self.cover_temperature = np.full(m, np.nan)
-        self.peak = np.full(m, np.nan)
-        self.time_above = np.zeros(m)
-        self.last_below = np.full(m, np.nan)
-        self.ever_above = np.zeros(m, bool)
-        self.integral = np.zeros(m)
-        self._above = np.zeros(m, bool)
-        self._rate_prev = np.zeros(m)
-        self._log_rate_prev = np.full(m, -np.inf)
-        self._tif = np.full(m, np.nan)
-        self._followed = np.zeros(m, bool)
-        self._hot_elements = np.zeros(n, bool)
+        if state:
+            self.formed_time = np.full(m, np.nan)
+            self.cover_temperature = np.full(m, np.nan)
+            self.peak = np.full(m, np.nan)
+            self.time_above = np.zeros(m)
+            self.last_below = np.full(m, np.nan)
+            self.ever_above = np.zeros(m, bool)
+            self.integral = np.zeros(m)
+            self._above = np.zeros(m, bool)
+            self._rate_prev = np.zeros(m)
+            self._log_rate_prev = np.full(m, -np.inf)
+            self._tif = np.full(m, np.nan)
+            self._followed = np.zeros(m, bool)
+            self._hot_elements = np.zeros(n, bool)
         # contacts by their later element (formation) and by either element (reheats)
-        order = np.argsort(self.second, kind="stable")
-        self._by_second = order
-        self._second_ptr = np.searchsorted(self.second[order], np.arange(n + 1), side="left")
-        ends = np.concatenate([self.first, self.second])
-        ids = np.concatenate([np.arange(m), np.arange(m)])
-        order = np.argsort(ends, kind="stable")
-        self._of_element = ids[order]
-        self._element_ptr = np.searchsorted(ends[order], np.arange(n + 1), side="left")
+        self._by_second, self._second_ptr = _grouped(self.second, n)
+        order, self._element_ptr = _grouped(np.concatenate([self.first, self.second]), n)
+        self._of_element = np.where(order < m, order, order - m)
         self._rows = FollowedRows(self._STATE, pair_elements, pair_weights)
         self._local: np.ndarray | None = None  # take's scratch (element -> position)
         self._h0 = 0  # rows from _h0 on may still be healing
@@ -702,7 +710,7 @@ class ContactRecord:
         sub = ContactRecord.__new__(ContactRecord)
         sub.first, sub.second = local[self.first[cand]], local[self.second[cand]]
         sub.weight, sub.threshold, sub.rate = self.weight[cand], self.threshold, self.rate
-        sub._setup(n_local, len(cand))
+        sub._setup(n_local, len(cand), state=False)
         for name, values in self._rows.read(cand, self).items():
             setattr(sub, name, values)
         for name in _KEPT:

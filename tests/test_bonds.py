@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import example, given
 from hypothesis import strategies as st
 
 import gcode_dem as gd
@@ -344,3 +344,23 @@ def test_healing_integral_converges_at_second_order_and_beats_the_trapezoid():
     assert np.allclose(log_mean(two, zero, low, np.array([-np.inf])), [1.0])
     # an end whose rate underflowed (near WLF's pole): the trapezoid, not NaN
     assert np.allclose(log_mean(zero, two, np.array([-1e17]), low), [1.0])
+
+
+@given(
+    st.integers(1, 70_000).flatmap(
+        lambda n: st.tuples(st.just(n), st.lists(st.integers(0, n - 1), max_size=300))
+    )
+)
+@example((65_536, [65_535, 0, 65_535]))  # the largest for 16 bits
+@example((70_000, [69_999, 0, 69_999]))
+def test_contacts_grouped_by_element_as_a_stable_sort_groups_them(case):
+    """The records' index of contacts by element (a 16-bit radix sort below 65,537
+    elements, else int64's) is numpy's stable argsort and the runs' starts in it."""
+    from gcode_dem.records import _grouped
+
+    n, values = case
+    keys = np.asarray(values, np.int64)
+    order, ptr = _grouped(keys, n)
+    want = np.argsort(keys, kind="stable")
+    np.testing.assert_array_equal(order, want)
+    np.testing.assert_array_equal(ptr, np.searchsorted(keys[want], np.arange(n + 1)))
