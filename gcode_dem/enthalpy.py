@@ -47,7 +47,7 @@ class Enthalpy(Table):
     def enthalpy(self, T: np.ndarray) -> np.ndarray:
         """Specific enthalpy at ``T``, J/kg."""
         T = np.asarray(T, dtype=float)
-        k = np.clip(np.searchsorted(self.T, T, side="right") - 1, 0, len(self.T) - 2)
+        k = np.searchsorted(self.T[1:-1], T, side="right")  # the piece, 0 .. len - 2
         x = T - self.T[k]
         inside = self.h[k] + self.cp[k] * x + 0.5 * self.slope[k] * x**2
         below = self.cp[0] * (T - self.T[0])
@@ -58,7 +58,7 @@ class Enthalpy(Table):
         """The temperature whose specific enthalpy is ``h``, K (the inverse of
         :meth:`enthalpy`)."""
         h = np.asarray(h, dtype=float)
-        k = np.clip(np.searchsorted(self.h, h, side="right") - 1, 0, len(self.T) - 2)
+        k = np.searchsorted(self.h[1:-1], h, side="right")
         c, s, dh = self.cp[k], self.slope[k], h - self.h[k]
         with np.errstate(invalid="ignore", divide="ignore"):
             root = 2 * dh / (c + np.sqrt(np.maximum(c * c + 2 * s * dh, 0.0)))  # (stable form)
