@@ -251,11 +251,12 @@ class Parameters:
     )
     """With ``method = "auto"``: parts of this many elements or more use ``"multirate"``
     (below it the explicit method is as fast, docs/performance.md)."""
-    compiled_min_elements: int = param(20_000, "1", Check("integer", low=0.0, high=1e12))
+    compiled_min_elements: int = param(5_000, "1", Check("integer", low=0.0, high=1e12))
     """Parts of this many elements or more take Heun's steps (``"heun+trbdf2"``, and
     ``"multirate"``'s fast set) and the records' steps in compiled code (numba, imported
-    only then: a few tenths of a second of a process); the same arithmetic as numpy's,
-    results equal to rounding. 0: always; a number above the part's size: never
+    only then: its import and cached code cost a process 0.5-2 s, which parts of 2,500 to
+    4,000 elements win back only just, 5,000 and more clearly); the same arithmetic as
+    numpy's, results equal to rounding. 0: always; a number above the part's size: never
     (docs/performance.md)."""
     multirate_step: float | None = param(None, "s", up_to(TIMES, optional=True))
     """With ``method = "multirate"``: the implicit step of the slow elements while printing,
