@@ -45,6 +45,17 @@ def segment_positions(indptr: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray,
     return np.arange(int(counts.sum())) - np.repeat(offsets - start, counts), counts
 
 
+def grouped(keys: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """``keys``' stable order and where each value's run starts in it (``n + 1`` entries,
+    keys in ``0 .. n-1``): the CSR layout of items grouped by key. A radix sort when the
+    keys fit in 16 bits (a few times faster than the merge sort of int64 keys, the same
+    order), the starts from a count of the keys."""
+    small = keys.astype(np.uint16) if n <= 1 << 16 else keys
+    ptr = np.zeros(n + 1, np.int64)
+    np.cumsum(np.bincount(keys, minlength=n), out=ptr[1:])
+    return np.argsort(small, kind="stable"), ptr
+
+
 def unique_sorted(values: np.ndarray) -> np.ndarray:
     """``np.unique(values)`` by a sort: numpy 2's hashing ``np.unique`` is many times slower
     on integer arrays of many distinct values (8.4 ms against 0.13 ms on 6,000 here), and

@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .bonds import HealingRate, log_mean
-from .network import segment_positions, unique_sorted
+from .network import grouped, segment_positions, unique_sorted
 
 if TYPE_CHECKING:
     from .parameters import Parameters
@@ -413,16 +413,6 @@ class FollowedRows:
         np.take(self.pair_weights, ids, axis=0, out=pairs[1], mode="clip")
 
 
-def _grouped(keys: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """``keys``' stable order and where each value's run starts in it (``n + 1`` entries,
-    keys in ``0 .. n-1``): a radix sort when the keys fit in 16 bits (a few times faster
-    than the merge sort of int64 keys, the same order)."""
-    small = keys.astype(np.uint16) if n <= 1 << 16 else keys
-    ptr = np.zeros(n + 1, np.int64)
-    np.cumsum(np.bincount(keys, minlength=n), out=ptr[1:])
-    return np.argsort(small, kind="stable"), ptr
-
-
 #: What a followed row keeps of the last step.
 _FRESH = ("_tif", "_rate_prev", "_log_rate_prev")
 #: Per-contact arrays outside the followed rows' state that a sub-record carries.
@@ -491,8 +481,8 @@ class ContactRecord:
             self._followed = np.zeros(m, bool)
             self._hot_elements = np.zeros(n, bool)
         # contacts by their later element (formation) and by either element (reheats)
-        self._by_second, self._second_ptr = _grouped(self.second, n)
-        order, self._element_ptr = _grouped(np.concatenate([self.first, self.second]), n)
+        self._by_second, self._second_ptr = grouped(self.second, n)
+        order, self._element_ptr = grouped(np.concatenate([self.first, self.second]), n)
         self._of_element = np.where(order < m, order, order - m)
         self._rows = FollowedRows(self._STATE, pair_elements, pair_weights)
         self._local: np.ndarray | None = None  # take's scratch (element -> position)
@@ -697,11 +687,7 @@ class ContactRecord:
         they are (no rebuild follows)."""
         if self._local is None:  # (built once, on the record that is taken from)
             self._local = np.full(len(self._element_ptr), -1, np.int64)
-            order = np.argsort(self.first, kind="stable")
-            self._by_first = order
-            self._first_ptr = np.searchsorted(
-                self.first[order], np.arange(len(self._element_ptr)), side="left"
-            )
+            self._by_first, self._first_ptr = grouped(self.first, len(self._element_ptr) - 1)
         local = self._local
         local[elements] = np.arange(len(elements))
         # each contact once: by its first element, then kept if the second is taken too

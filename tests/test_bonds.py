@@ -354,13 +354,13 @@ def test_healing_integral_converges_at_second_order_and_beats_the_trapezoid():
 @example((65_536, [65_535, 0, 65_535]))  # the largest for 16 bits
 @example((70_000, [69_999, 0, 69_999]))
 def test_contacts_grouped_by_element_as_a_stable_sort_groups_them(case):
-    """The records' index of contacts by element (a 16-bit radix sort below 65,537
-    elements, else int64's) is numpy's stable argsort and the runs' starts in it."""
-    from gcode_dem.records import _grouped
+    """The index of contacts by element (network.grouped: a 16-bit radix sort below
+    65,537 elements, else int64's) is numpy's stable argsort and the runs' starts in it."""
+    from gcode_dem.network import grouped
 
     n, values = case
     keys = np.asarray(values, np.int64)
-    order, ptr = _grouped(keys, n)
+    order, ptr = grouped(keys, n)
     want = np.argsort(keys, kind="stable")
     np.testing.assert_array_equal(order, want)
     np.testing.assert_array_equal(ptr, np.searchsorted(keys[want], np.arange(n + 1)))

@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from ..network import Network
+from ..network import Network, grouped
 from .events import EnergyBalance, convection_at
 from .problem import Problem
 
@@ -24,8 +24,7 @@ class Deposition:
 
     def __init__(self, network: Network):
         self.network = network
-        by_second = np.argsort(network.second, kind="stable")
-        self.ptr = np.searchsorted(network.second[by_second], np.arange(network.n + 1), side="left")
+        by_second, self.ptr = grouped(network.second, network.n)
         self.first = network.first[by_second]
         self.second = network.second[by_second]
         self.conductance = network.conductance[by_second]
