@@ -80,23 +80,26 @@ def accuracy(source: str) -> dict:
         "reference: euler 0.5 ms": gd.Parameters(method="euler", time_step=5e-4),
         "euler (paper step)": gd.Parameters(method="euler"),
         "euler+trbdf2": gd.Parameters(method="euler+trbdf2"),
-        "heun+trbdf2 (auto < 20k)": gd.Parameters(method="heun+trbdf2"),
+        "heun+trbdf2": gd.Parameters(method="heun+trbdf2"),
+        "rk3+trbdf2 (auto < 20k)": gd.Parameters(method="rk3+trbdf2"),
         "multirate (auto >= 20k)": gd.Parameters(method="multirate"),
     }
     out = {}
     ref = None
     for name, params in runs.items():
         ds = gd.simulate(tp, params)
-        temp = ds.temperature.values
         if ref is None:
-            ref = temp
+            ref = ds
         out[name] = {
             "elements": ds.sizes["element"],
             "steps": int(ds.attrs["n_steps"]),
             "stepping_s": float(ds.attrs["stepping_wall_time"]),
-            "max_error_K": float(np.nanmax(np.abs(temp - ref))),
             "energy_error": float(ds.attrs["energy_balance_relative_error"]),
         }
+        for key, var in (("max_error_K", "temperature"), ("bond_s", "contact_bond_time")):
+            out[name][key] = float(np.nanmax(np.abs(ds[var].values - ref[var].values)))
+        heal = np.abs(ds.contact_healing.values - ref.contact_healing.values)
+        out[name]["healing"] = float(np.nanmax(heal))
     return out
 
 
@@ -230,7 +233,10 @@ def main() -> int:
             "bambustudio1.9.7_printsim_square_ring_plate_1.gcode",
         )
     ]
-    print(f"{'case':<34} {'method':<24} {'steps':>7} {'stepping':>9} {'max err':>8} {'energy':>8}")
+    print(
+        f"{'case':<34} {'method':<24} {'steps':>7} {'stepping':>9} {'max err':>8} "
+        f"{'bond':>7} {'healing':>7} {'energy':>8}"
+    )
     for case in cases:
         out = subprocess.run(
             [sys.executable, __file__, "--accuracy", case],
@@ -242,7 +248,8 @@ def main() -> int:
         for method, r in json.loads(out.stdout).items():
             print(
                 f"{label:<34} {method:<24} {r['steps']:>7} {r['stepping_s']:>8.2f}s "
-                f"{r['max_error_K']:>7.3f}K {r['energy_error']:>8.1e}"
+                f"{r['max_error_K']:>7.3f}K {r['bond_s']:>6.4f}s {r['healing']:>7.4f} "
+                f"{r['energy_error']:>8.1e}"
             )
 
     print("\nscaling: solid rectangles, print + cooldown, default method, streamed to NetCDF")

@@ -238,24 +238,30 @@ class Parameters:
     method: str = param(
         "auto",
         "1",
-        Check("choice", choices=("auto", "euler", "euler+trbdf2", "heun+trbdf2", "multirate")),
+        Check(
+            "choice",
+            choices=("auto", "euler", "euler+trbdf2", "heun+trbdf2", "rk3+trbdf2", "multirate"),
+        ),
     )
-    """Time integration (docs/performance.md): ``"auto"``, ``"heun+trbdf2"`` below
+    """Time integration (docs/performance.md): ``"auto"``, ``"rk3+trbdf2"`` below
     ``multirate_min_elements`` elements and ``"multirate"`` from there; ``"heun+trbdf2"``,
     Heun's second-order explicit steps while printing and 3 s more, then TR-BDF2 with
-    growing steps; ``"multirate"``, Heun's steps for the newest elements only and TR-BDF2
-    steps for the rest; ``"euler+trbdf2"``, as ``"heun+trbdf2"`` with forward Euler at a
-    finer step; ``"euler"``, forward Euler throughout (the paper's, the reference)."""
+    growing steps; ``"rk3+trbdf2"``, the same with third-order Runge-Kutta steps twice as
+    long (``"heun+trbdf2"`` with a property table or radiation); ``"multirate"``, Heun's
+    steps for the newest elements only and TR-BDF2 steps for the rest; ``"euler+trbdf2"``,
+    as ``"heun+trbdf2"`` with forward Euler at a finer step; ``"euler"``, forward Euler
+    throughout (the paper's, the reference)."""
     multirate_min_elements: int = param(
         20_000, "1", Check("integer", low=0.0, high=1e12, low_open=True)
     )
     """With ``method = "auto"``: parts of this many elements or more use ``"multirate"``
     (below it the explicit method is as fast, docs/performance.md)."""
     compiled_min_elements: int = param(5_000, "1", Check("integer", low=0.0, high=1e12))
-    """Parts of this many elements or more take Heun's steps (``"heun+trbdf2"``, and
-    ``"multirate"``'s fast set) and the records' steps in compiled code (numba, imported
-    only then: its import and cached code cost a process 0.5-2 s, which parts of 2,500 to
-    4,000 elements win back only just, 5,000 and more clearly); the same arithmetic as
+    """Parts of this many elements or more take the explicit steps (``"rk3+trbdf2"``,
+    ``"heun+trbdf2"``, and ``"multirate"``'s fast set) and the records' steps in compiled
+    code (numba, imported only then: its import and cached code cost a process 0.5-2 s,
+    which parts of 2,500 to 4,000 elements win back only just, 5,000 and more clearly; for
+    ``"rk3+trbdf2"`` not measured apart); the same arithmetic as
     numpy's, results equal to rounding. 0: always; a number above the part's size: never
     (docs/performance.md)."""
     multirate_step: float | None = param(None, "s", up_to(TIMES, optional=True))

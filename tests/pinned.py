@@ -12,7 +12,9 @@ sample 0.024 / 0.035 s -> 0.0008 / 0.0003 s off Euler at 0.5 ms; and when multir
 macro-step records located crossings on the slow elements' quadratic: the multirate cases'
 bond times and times above Tg by up to 0.07 s, closer to the fine references; and when the
 slow set's conjugate gradients went to 1e-7: the multirate cases' elements up to 0.6 mK,
-their bond times up to 0.3 ms)."""
+their bond times up to 0.3 ms; and when the default below 20,000 elements went from
+``heun+trbdf2`` to ``rk3+trbdf2``, third-order steps at a fifth of the stability limit:
+the default cases closer to the fine references, Heun's cases added as they were)."""
 
 from __future__ import annotations
 
@@ -45,6 +47,7 @@ CASES = {
     "dataset1": _dataset(1),
     "dataset2": _dataset(2),
     "dataset3": _dataset(3),
+    "dataset1_heun": _dataset(1, method="heun+trbdf2"),
     "dataset1_euler": _dataset(1, method="euler", cooldown=30.0),
     "dataset1_euler_trbdf2": _dataset(1, method="euler+trbdf2"),
     "dataset1_multirate": _dataset(1, method="multirate"),
@@ -53,6 +56,9 @@ CASES = {
     "prusa_box_multirate": _sample("prusa_box4x10x2.4_lh0.4_abs_rect100.gcode", method="multirate"),
     "cura_box": _sample("cura_box4x10x2.4_lh0.4_rel_lines100.gcode"),
     "cura_cyl": _sample("cura_cyl10x5_lh0.4_abs_lines20_fwretract.gcode"),
+    "cura_cyl_heun": _sample(
+        "cura_cyl10x5_lh0.4_abs_lines20_fwretract.gcode", method="heun+trbdf2"
+    ),  # (compiled: 5,735 elements)
     "bambu_fan": _sample("bambustudio1.9.7_printsim_square_ring_plate_1.gcode"),
     "bambu_fan_multirate": _sample(
         "bambustudio1.9.7_printsim_square_ring_plate_1.gcode", method="multirate"

@@ -19,7 +19,7 @@ BOUND_K = 0.5
 def compare(toolpath):
     ref = gd.simulate(toolpath, REFERENCE)
     fast = gd.simulate(toolpath)
-    assert fast.attrs["method"] == "heun+trbdf2"
+    assert fast.attrs["method"] == "rk3+trbdf2"
     assert np.array_equal(ref.time.values, fast.time.values)
     diff = np.abs(fast.temperature.values - ref.temperature.values)
     assert np.array_equal(np.isnan(fast.temperature.values), np.isnan(ref.temperature.values))
@@ -42,7 +42,12 @@ def test_default_method_within_half_a_kelvin_of_the_reference(source):
     assert worst < BOUND_K
     assert fast.attrs["energy_balance_relative_error"] < 1e-9
     assert fast.attrs["n_steps"] < ref.attrs["n_steps"] / 50
-    # the finer-step Euler variant meets the bound too
+    # the finer-step Heun and Euler variants meet the bound too, the third-order method
+    # at a fifth of the stability limit closer than Heun's at a tenth
+    heun = gd.simulate(source(), gd.Parameters(method="heun+trbdf2"))
+    heun_worst = np.nanmax(np.abs(heun.temperature.values - ref.temperature.values))
+    assert worst < heun_worst < BOUND_K
+    assert fast.attrs["n_steps"] < 0.8 * heun.attrs["n_steps"]
     euler = gd.simulate(source(), gd.Parameters(method="euler+trbdf2"))
     assert np.nanmax(np.abs(euler.temperature.values - ref.temperature.values)) < BOUND_K
     # the records kept at full step resolution agree too, per element and per contact

@@ -92,6 +92,14 @@ CONVERGENCE = [
         0.15,
         1e-12,
     ),
+    (
+        "rk3",
+        lambda h: explicit_error("rk3+trbdf2", h),
+        [4e-3, 2e-3, 1e-3, 5e-4],
+        3.0,
+        0.15,
+        1e-12,
+    ),
     ("trbdf2 cooldown", implicit_cooldown_error, [1.0, 0.5, 0.25], 2.0, 0.35, 1e-10),
 ]
 

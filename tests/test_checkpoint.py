@@ -23,7 +23,7 @@ from gcode_dem import checkpoint as ck
 
 PART = (6, 20, 20)  # 2,400 elements: 1-2 s of stepping whatever the method
 # "multirate, compiled": its fast set and records in numba's loops (a part of any size)
-METHODS = ("euler", "euler+trbdf2", "heun+trbdf2", "multirate", "multirate, compiled")
+METHODS = ("euler", "euler+trbdf2", "heun+trbdf2", "rk3+trbdf2", "multirate", "multirate, compiled")
 RESULTS = (
     "contact_bond_time",
     "contact_healing",

@@ -122,9 +122,10 @@ def test_compiled_fast_set_leaves_activations_to_the_records(passes):
     assert 0 < passes[compiled._ACTIVATE] < passes[compiled._DONE] + passes[compiled._RECORD]
 
 
-def test_compiled_explicit_method_gives_numpys_results(counted):
-    """``heun+trbdf2``: Heun's steps of the whole deposited part and the records."""
-    a, b = _both(gd.paper_dataset(1), "heun+trbdf2")
+@pytest.mark.parametrize("method", ["heun+trbdf2", "rk3+trbdf2"])
+def test_compiled_explicit_method_gives_numpys_results(counted, method):
+    """Heun's (or the third-order) steps of the whole deposited part and the records."""
+    a, b = _both(gd.paper_dataset(1), method)
     _assert_same(a, b)
     assert counted["steps"] > 1000
     assert abs(a.attrs["energy_balance_relative_error"]) < 1e-10

@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 
 import gcode_dem as gd
 from gcode_dem.parameters import UNITS
+from gcode_dem.stepping.driver import method_name
 
 
 def test_defaults_are_table_1():
@@ -113,11 +114,23 @@ def test_default_steps():
     slow = gd.Parameters(extruder_speed=0.001, method="euler")  # 0.4 s per element
     model = gd.build_model(gd.rectangle(2, 3, 3, slow), slow)
     assert model.time_step == pytest.approx(model.network.stability_limit(493.0) / 5)
-    # the default method steps at a tenth of the limit while printing (about 4 ms)
+    # the default method steps at the deposition interval, at most a fifth of the limit
     model = gd.build_model(gd.paper_dataset(1))
-    assert model.params.method == "heun+trbdf2"
+    assert model.params.method == "rk3+trbdf2"
+    assert model.time_step == pytest.approx(0.0004 / 0.05)
+    slow = dataclasses.replace(slow, method="auto")
+    model = gd.build_model(gd.rectangle(2, 3, 3, slow), slow)
+    assert model.time_step == pytest.approx(model.network.stability_limit(493.0) / 5)
+    # Heun's steps at a tenth of the limit while printing (about 4 ms)
+    p = gd.Parameters(method="heun+trbdf2")
+    model = gd.build_model(gd.paper_dataset(1, p), p)
     assert model.time_step == pytest.approx(model.network.stability_limit(493.0) / 10)
     assert 3.9e-3 < model.time_step < 4.2e-3
+    # with a property table the third-order method gives way to Heun's, at its step
+    p = gd.Parameters(specific_heat_table="250:1800, 600:2200")
+    model = gd.build_model(gd.paper_dataset(1, p), p)
+    assert method_name(model.problem) == "heun+trbdf2"
+    assert model.time_step == pytest.approx(model.network.stability_limit(493.0) / 10)
     # its Euler variant at a fortieth (about 1 ms)
     p = gd.Parameters(method="euler+trbdf2")
     model = gd.build_model(gd.paper_dataset(1, p), p)

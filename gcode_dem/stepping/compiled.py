@@ -33,7 +33,16 @@ import scipy.sparse as sp
 from ..bonds import HealingRate
 from ..records import PRUNE_EVERY, ContactRecord, ElementRecord
 from .events import EVENT_RESOLUTION
-from .kernels import RECORD_STRIDE, Operator, _heun_books, heun_steps
+from .kernels import (
+    RECORD_STRIDE,
+    RK3_FOUR_THIRDS,
+    RK3_THIRD,
+    RK3_TWO_THIRDS,
+    Operator,
+    _heun_books,
+    heun_steps,
+    rk3_steps,
+)
 
 _NJIT = {"cache": True, "nogil": True, "boundscheck": False, "error_model": "numpy"}
 #: The followed rows' float block, in FollowedRows' order (what _contact_step reads).
@@ -351,10 +360,28 @@ def _record_step(t0, dt, before, after, n, flags, el, el_s, con, con_s, rows):
 
 
 @numba.njit(**_NJIT)
-def _steps(i_start, m, offsets, plate, t_ref, op, T, n, scratch, stride, rec):
-    """Heun's steps ``i_start .. m-1``; returns the step whose record step is left to
-    :func:`record_step` (its Heun step done, the scratch's last row the record span's
-    start), or ``m``.
+def _rk3_step(i, offsets, plate, op, T, n, sums, before, k):
+    """One step of kernels.rk3_steps (its arithmetic in its order), ``before`` set."""
+    s0, s1 = offsets[i], offsets[i + 1]
+    _increment(k, op, T, plate[i], s0, n)
+    for r in range(n):
+        T[r] = before[r] + k[r]
+        sums[r] += before[r] * RK3_THIRD
+        sums[r] += T[r] * RK3_THIRD
+    _increment(k, op, T, plate[i + 1], s1, n)
+    for r in range(n):
+        T[r] = before[r] * 0.75 + (T[r] + k[r]) * 0.25
+        sums[r] += T[r] * RK3_FOUR_THIRDS
+    _increment(k, op, T, 0.5 * (plate[i] + plate[i + 1]), 0.5 * (s0 + s1), n)
+    for r in range(n):
+        T[r] = before[r] * RK3_THIRD + (T[r] + k[r]) * RK3_TWO_THIRDS
+
+
+@numba.njit(**_NJIT)
+def _steps(i_start, m, offsets, plate, t_ref, op, T, n, scratch, stride, rec, rk3):
+    """Heun's steps (third-order ones with ``rk3``) ``i_start .. m-1``; returns the step
+    whose record step is left to :func:`record_step` (its step done, the scratch's last row
+    the record span's start), or ``m``.
     ``rec``: the record's arguments of :func:`_record_step` after ``n``."""
     sums, before, k1, k2, rec_before = scratch
     flags = rec[0]
@@ -364,14 +391,17 @@ def _steps(i_start, m, offsets, plate, t_ref, op, T, n, scratch, stride, rec):
     for i in range(i_start, m):
         for r in range(n):
             before[r] = T[r]
-        _increment(k1, op, T, plate[i], offsets[i], n)
-        for r in range(n):
-            T[r] = before[r] + k1[r]
-            sums[r] += before[r]
-            sums[r] += T[r]
-        _increment(k2, op, T, plate[i + 1], offsets[i + 1], n)
-        for r in range(n):
-            T[r] = before[r] + (k2[r] + k1[r]) * 0.5
+        if rk3:
+            _rk3_step(i, offsets, plate, op, T, n, sums, before, k1)
+        else:
+            _increment(k1, op, T, plate[i], offsets[i], n)
+            for r in range(n):
+                T[r] = before[r] + k1[r]
+                sums[r] += before[r]
+                sums[r] += T[r]
+            _increment(k2, op, T, plate[i + 1], offsets[i + 1], n)
+            for r in range(n):
+                T[r] = before[r] + (k2[r] + k1[r]) * 0.5
         if not flags[0]:
             continue
         if i % stride == 0:
@@ -648,7 +678,7 @@ def _fast_run(
         ops = (csr[0], csr[1], csr[2], dtw, diag_f, gp_f, fixed, b1, b2)
         sc = (scratch[0, :n], scratch[1, :n], scratch[2, :n], scratch[3, :n], scratch[4, :n])
         rec[5][1] = state[_ROWS_K]  # (the activations' rows, and the reheats' after them)
-        i = _steps(state[_STEP], n_sub, offsets, plate, t0, ops, tf, n, sc, stride, rec)
+        i = _steps(state[_STEP], n_sub, offsets, plate, t0, ops, tf, n, sc, stride, rec, False)
         state[_ROWS_K] = rec[5][1]
         if i < n_sub:
             state[_STEP] = i
@@ -807,12 +837,14 @@ def _contact_args(record: ElementRecord, with_rows: bool = True) -> tuple:
 
 
 class CompiledHeun:
-    """``heun_steps`` (same arguments, same results to rounding) for the operators of one
-    CSR matrix ``K``; :meth:`fast_pass`, the multirate fast set's pass of a macro step."""
+    """``heun_steps`` (``rk3_steps`` with ``rk3``; same arguments, same results to
+    rounding) for the operators of one CSR matrix ``K``; :meth:`fast_pass`, the multirate
+    fast set's pass of a macro step (Heun's)."""
 
     deposit_events = staticmethod(deposit_events)
 
-    def __init__(self, K: sp.csr_array):
+    def __init__(self, K: sp.csr_array, rk3: bool = False):
+        self.rk3 = rk3
         size = K.shape[0]
         self.csr = (K.indptr.astype(np.int64), K.indices.astype(np.int64), K.data.astype(float))
         self.scratch = np.empty((5, size))  # sums, before, k1, k2, the record's start
@@ -831,7 +863,8 @@ class CompiledHeun:
     ) -> tuple[float, float, np.ndarray]:
         rec = _record_args(record)
         if rec is None or op.radiation is not None or op.enthalpy is not None:
-            return heun_steps(op, T, plate, offsets, t_ref, record, printing)
+            steps = rk3_steps if self.rk3 else heun_steps
+            return steps(op, T, plate, offsets, t_ref, record, printing)
         n, m = op.n, len(offsets) - 1
         dt = float(offsets[1] - offsets[0])
         poly = op.lin is not None and op.quad is not None
@@ -912,7 +945,9 @@ class CompiledHeun:
         scratch = tuple(self.scratch[:, :n])  # (sums zeroed by _steps)
         i = 0
         while i < m:
-            i = _steps(i, m, offsets, plate, float(t_ref), ops, T, n, scratch, RECORD_STRIDE, rec)
+            i = _steps(
+                i, m, offsets, plate, float(t_ref), ops, T, n, scratch, RECORD_STRIDE, rec, self.rk3
+            )
             if rec[0][2]:  # (the rows the reheats brought back)
                 record.contacts._rows.k = int(rec[5][1])
             if i < m:

@@ -51,12 +51,16 @@ class Method:
 #: ``Parameters.method`` -> method. "euler": forward Euler throughout (the paper's, the
 #: reference; a fifth of the limit). "euler+trbdf2": Euler while printing and 3 s more, then
 #: the implicit cooldown (a fortieth: then within 0.25 K of a 0.5 ms run on the paper's
-#: parts). "heun+trbdf2": the same with Heun's second-order steps (a tenth). "multirate":
-#: Heun's steps for the newest elements, TR-BDF2 for the rest (docs/performance.md).
+#: parts). "heun+trbdf2": the same with Heun's second-order steps (a tenth). "rk3+trbdf2":
+#: the same with third-order Runge-Kutta steps (a fifth: closer to the fine run than Heun's
+#: at a tenth, for three flux evaluations a step instead of four; Heun's with property
+#: tables or radiation). "multirate": Heun's steps for the newest elements, TR-BDF2 for
+#: the rest (docs/performance.md).
 METHODS: dict[str, Method] = {
-    "euler": Method(Explicit(heun=False, implicit_cooldown=False), 5.0),
-    "euler+trbdf2": Method(Explicit(heun=False, implicit_cooldown=True), 40.0),
-    "heun+trbdf2": Method(Explicit(heun=True, implicit_cooldown=True), 10.0),
+    "euler": Method(Explicit("euler", implicit_cooldown=False), 5.0),
+    "euler+trbdf2": Method(Explicit("euler", implicit_cooldown=True), 40.0),
+    "heun+trbdf2": Method(Explicit("heun", implicit_cooldown=True), 10.0),
+    "rk3+trbdf2": Method(Explicit("rk3", implicit_cooldown=True), 5.0, "heun+trbdf2"),
     "multirate": Method(Multirate(), 10.0, with_radiation="heun+trbdf2"),
 }
 #: With a property table the Euler methods step at most this fraction of the limit.
@@ -65,10 +69,10 @@ ENTHALPY_STABILITY_FRACTION = 40.0
 
 def resolve_method(params: Parameters, n: int) -> str:
     """``params.method`` made definite for a part of ``n`` elements: ``"auto"`` is
-    ``"multirate"`` from ``multirate_min_elements`` on, ``"heun+trbdf2"`` below."""
+    ``"multirate"`` from ``multirate_min_elements`` on, ``"rk3+trbdf2"`` below."""
     if params.method != "auto":
         return params.method
-    return "multirate" if n >= params.multirate_min_elements else "heun+trbdf2"
+    return "multirate" if n >= params.multirate_min_elements else "rk3+trbdf2"
 
 
 def method_name(problem: Problem) -> str:
@@ -162,7 +166,10 @@ def choose_time_step(
                 f"{limit:.4g} s of this part",
             )
         return float(params.time_step)
-    fraction = METHODS[params.method].stability_fraction if params.method in METHODS else 40.0
+    method = METHODS.get(params.method)
+    if method is not None and method.with_radiation and (network.nonlinear or params.radiation):
+        method = METHODS[method.with_radiation]  # (what steps such a part: method_name)
+    fraction = method.stability_fraction if method is not None else 40.0
     if network.nonlinear and params.method in ("euler", "euler+trbdf2"):
         # stepped by Euler throughout (first order): a fortieth of the limit keeps it
         # within 0.25 K of a fine run (1.07 K at a tenth; tests/test_enthalpy.py)

@@ -1,4 +1,4 @@
-"""Explicit methods: ``"euler"``, ``"euler+trbdf2"`` and ``"heun+trbdf2"``.
+"""Explicit methods: ``"euler"``, ``"euler+trbdf2"``, ``"heun+trbdf2"`` and ``"rk3+trbdf2"``.
 
 Between events (depositions, saved frames, the plate reaching ambient, fan changes, the
 end) the time is cut into equal steps no longer than the problem's ``time_step``, so every
@@ -6,10 +6,11 @@ event lands exactly. Only the deposited prefix of the rows is computed.
 
 ``"euler"`` takes forward-Euler steps throughout, as the paper (after the last deposition
 each step is one sparse product ``T <- A T + b(t)`` on an augmented state that carries the
-energy accounts). ``"heun+trbdf2"`` and ``"euler+trbdf2"`` take Heun's or Euler's steps
-while printing and for :data:`EXPLICIT_COOLDOWN` seconds more, then hand over to the
-implicit cooldown (:mod:`gcode_dem.stepping.cooldown`). With radiation (not linear) every
-step is explicit Euler's, to the end.
+energy accounts). ``"rk3+trbdf2"``, ``"heun+trbdf2"`` and ``"euler+trbdf2"`` take
+third-order Runge-Kutta, Heun's or Euler's steps while printing and for
+:data:`EXPLICIT_COOLDOWN` seconds more, then hand over to the implicit cooldown
+(:mod:`gcode_dem.stepping.cooldown`). With radiation (not linear) every step is explicit
+Euler's, to the end.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from .kernels import (
     heun_steps,
     heun_steps_tabled,
     product_adder,
+    rk3_steps,
 )
 from .problem import Observers, Problem
 from .state import State
@@ -67,10 +69,10 @@ class Handover:
 
 @dataclass(frozen=True)
 class Explicit:
-    """An explicit print method: Heun's steps or Euler's, then the implicit cooldown or
-    not (see the module docstring)."""
+    """An explicit print method: ``scheme`` "rk3", "heun" or "euler" steps, then the
+    implicit cooldown or not (see the module docstring)."""
 
-    heun: bool
+    scheme: str
     implicit_cooldown: bool
 
     def __call__(self, problem: Problem, observers: Observers, state: State) -> _ExplicitRun:
@@ -84,7 +86,8 @@ class _ExplicitRun:
         self.nonlinear = problem.nonlinear
         # property tables: Heun's (or Euler's) kernel on the enthalpy, then the implicit
         # cooldown as without them; radiation: Euler's steps to the end
-        self.heun = method.heun and not self.use_radiation
+        # (the tabled kernel is Heun's: a table's method is "heun+trbdf2", resolve_method)
+        self.heun = method.scheme in ("heun", "rk3") and not self.use_radiation
         self.tabled = problem.network.nonlinear and not self.use_radiation
         self.implicit_cooldown = method.implicit_cooldown and not self.use_radiation
         p, sched, eps = problem.params, problem.schedule, EVENT_RESOLUTION
@@ -101,10 +104,12 @@ class _ExplicitRun:
         self.is_output[np.searchsorted(times, sched.output_times - eps, side="left")] = True
         self.K = problem.conductance_matrix
         self.add_k = product_adder(self.K)
-        self.heun_steps: Callable = heun_steps
+        rk3 = method.scheme == "rk3"
+        self.heun_steps: Callable = rk3_steps if rk3 else heun_steps
         if self.heun and not self.tabled and problem.n >= p.compiled_min_elements:
             factory = load_compiled(observers.record)
-            self.heun_steps = heun_steps if factory is None else factory(self.K)
+            if factory is not None:
+                self.heun_steps = factory(self.K, rk3=rk3)
         # ((dt, slope), A T adder) of the augmented Euler step after the print
         self.cached: tuple[tuple[float, float], Callable] | None = None
         self.k = 0  # the next event

@@ -63,6 +63,49 @@ class Operator:
     conduction: Callable[[np.ndarray, np.ndarray], None] | None = None  # k(T), Euler only
 
 
+class _Forcing:
+    """``f(s) = gp T_plate(s) + fixed + (quad s + lin) s`` of an operator, into ``out``
+    (the constant part once while the plate is at its set temperature)."""
+
+    def __init__(self, op: Operator, plate: np.ndarray):
+        n = op.n
+        self.gv, self.fixed = op.gp[:n], op.fixed[:n]
+        self.base = self.gv * plate[0] + self.fixed if np.all(plate == plate[0]) else None
+        poly = op.lin is not None and op.quad is not None
+        self.lin, self.quad = (op.lin[:n], op.quad[:n]) if poly else (None, None)
+        self.poly = np.empty(n) if poly else None
+
+    def __call__(self, out: np.ndarray, plate: float, s: float) -> None:
+        if self.base is not None:
+            out[:] = self.base
+        else:
+            np.multiply(self.gv, plate, out=out)
+            out += self.fixed
+        if self.poly is not None:
+            np.multiply(self.quad, s, out=self.poly)
+            np.add(self.poly, self.lin, out=self.poly)
+            np.multiply(self.poly, s, out=self.poly)
+            out += self.poly
+
+
+class _Strided:
+    """The record's steps over every :data:`RECORD_STRIDE` explicit steps and the last."""
+
+    def __init__(self, record: ElementRecord | None, m: int, offsets: np.ndarray, t_ref: float):
+        self.record, self.m, self.offsets, self.t_ref = record, m, offsets, t_ref
+        self.first, self.before = 0, np.empty(0)
+
+    def __call__(self, i: int, before: np.ndarray, after: np.ndarray, printing: bool) -> None:
+        if self.record is None:
+            return
+        if i % RECORD_STRIDE == 0:
+            self.first, self.before = i, before.copy()
+        if (i + 1) % RECORD_STRIDE == 0 or i == self.m - 1:
+            t0, offsets = self.t_ref + self.offsets[self.first], self.offsets
+            span = float(offsets[i + 1] - offsets[self.first])
+            self.record.step(t0, span, self.before, after, printing=printing)
+
+
 def heun_steps(
     op: Operator,
     T: np.ndarray,
@@ -87,38 +130,20 @@ def heun_steps(
         fluxes of the steps; and the sum of ``T + T*`` over the steps, shape (n,) (``dt / 2``
         times it is each element's temperature integrated over the steps).
     """
-    n, add_k, t_amb, lin, quad, air = op.n, op.add_k, op.t_amb, op.lin, op.quad, op.air
+    n, add_k = op.n, op.add_k
     m = len(offsets) - 1
     dt = float(offsets[1] - offsets[0])
     Tv, wv, dv, gv = T[:n], op.w[:n], op.diag[:n], op.gp[:n]
-    fixed = op.fixed
     k1, k2, before, trial, scratch = (np.empty(n) for _ in range(5))
     sums = np.zeros(n)  # sum of T + T* over the steps (the energy accounts)
     f_end = np.empty(n)
-
-    # while printing the plate is at its set temperature: the forcing's constant part once
-    base = gv * plate[0] + fixed[:n] if np.all(plate == plate[0]) else None
-    poly = np.empty(n) if lin is not None and quad is not None else None
-
-    def forcing(out: np.ndarray, i: int) -> None:
-        if base is not None:
-            out[:] = base
-        else:
-            np.multiply(gv, plate[i], out=out)
-            out += fixed[:n]
-        if poly is not None:
-            s = offsets[i]
-            np.multiply(quad[:n], s, out=poly)
-            np.add(poly, lin[:n], out=poly)
-            np.multiply(poly, s, out=poly)
-            out += poly
-
-    forcing(f_end, 0)
+    forcing, follow = _Forcing(op, plate), _Strided(record, m, offsets, t_ref)
+    forcing(f_end, plate[0], offsets[0])
     f_start = np.empty(n)
     dtw = dt * wv
     for i in range(m):
         f_start, f_end = f_end, f_start
-        forcing(f_end, i + 1)
+        forcing(f_end, plate[i + 1], offsets[i + 1])
         before[:] = Tv
         _increment(k1, add_k, T, dv, f_start, dtw, scratch)
         np.add(before, k1, out=trial)
@@ -129,15 +154,75 @@ def heun_steps(
         np.add(before, k2, out=Tv)
         sums += before
         sums += trial
-        if record is None:
-            continue
-        if i % RECORD_STRIDE == 0:
-            first, rec_before = i, before.copy()
-        if (i + 1) % RECORD_STRIDE == 0 or i == m - 1:
-            span = float(offsets[i + 1] - offsets[first])
-            record.step(t_ref + offsets[first], span, rec_before, Tv, printing=printing)
-    lost, gained = _heun_books(dt, m, air[:n], gv, sums, plate, t_amb)
+        follow(i, before, Tv, printing)
+    lost, gained = _heun_books(dt, m, op.air[:n], gv, sums, plate, op.t_amb)
     return lost, gained, sums
+
+
+#: The third-order strong-stability-preserving Runge-Kutta method (Shu & Osher 1988):
+#: ``u1 = T + dt F(T, s)``, ``u2 = 3/4 T + 1/4 (u1 + dt F(u1, s + dt))``, ``T1 = 1/3 T +
+#: 2/3 (u2 + dt F(u2, s + dt/2))``: Simpson's weights 1/6, 1/6, 2/3 on the three stages, so
+#: as conservative as Heun's, stable to 1.26 times the forward-Euler limit.
+RK3_THIRD, RK3_TWO_THIRDS, RK3_FOUR_THIRDS = 1.0 / 3.0, 2.0 / 3.0, 4.0 / 3.0
+
+
+def rk3_steps(
+    op: Operator,
+    T: np.ndarray,
+    plate: np.ndarray,
+    offsets: np.ndarray,
+    t_ref: float,
+    record: ElementRecord | None,
+    printing: bool,
+) -> tuple[float, float, np.ndarray]:
+    """As :func:`heun_steps`, by the third-order method above (the plate linear over each
+    step: its value at the middle is the mean of the ends). The sum returned is of ``(T +
+    u1 + 4 u2) / 3``: ``dt / 2`` times it is each element's temperature integrated over the
+    steps, as the fluxes of the steps see it."""
+    n, add_k = op.n, op.add_k
+    m = len(offsets) - 1
+    dt = float(offsets[1] - offsets[0])
+    Tv, wv, dv, gv = T[:n], op.w[:n], op.diag[:n], op.gp[:n]
+    k, before, f, scratch = (np.empty(n) for _ in range(4))
+    sums = np.zeros(n)
+    forcing, follow = _Forcing(op, plate), _Strided(record, m, offsets, t_ref)
+    dtw = dt * wv
+    for i in range(m):
+        s0, s1 = offsets[i], offsets[i + 1]
+        before[:] = Tv
+        forcing(f, plate[i], s0)
+        _increment(k, add_k, T, dv, f, dtw, scratch)
+        np.add(before, k, out=Tv)  # u1
+        _sum_third(sums, before, Tv, scratch)
+        forcing(f, plate[i + 1], s1)
+        _increment(k, add_k, T, dv, f, dtw, scratch)
+        _combine(Tv, k, before, 0.75, 0.25, scratch)  # u2
+        np.multiply(Tv, RK3_FOUR_THIRDS, out=scratch)
+        sums += scratch
+        forcing(f, 0.5 * (plate[i] + plate[i + 1]), 0.5 * (s0 + s1))
+        _increment(k, add_k, T, dv, f, dtw, scratch)
+        _combine(Tv, k, before, RK3_THIRD, RK3_TWO_THIRDS, scratch)
+        follow(i, before, Tv, printing)
+    lost, gained = _heun_books(dt, m, op.air[:n], gv, sums, plate, op.t_amb)
+    return lost, gained, sums
+
+
+def _sum_third(sums: np.ndarray, a: np.ndarray, b: np.ndarray, scratch: np.ndarray) -> None:
+    """``sums += a / 3; sums += b / 3`` (in that order)."""
+    np.multiply(a, RK3_THIRD, out=scratch)
+    sums += scratch
+    np.multiply(b, RK3_THIRD, out=scratch)
+    sums += scratch
+
+
+def _combine(
+    u: np.ndarray, k: np.ndarray, before: np.ndarray, a: float, b: float, scratch: np.ndarray
+) -> None:
+    """``u = a before + b (u + k)`` in place (``k`` overwritten)."""
+    np.add(u, k, out=k)
+    k *= b
+    np.multiply(before, a, out=scratch)
+    np.add(scratch, k, out=u)
 
 
 def _heun_books(dt, m, air, gp, sums, plate, t_amb) -> tuple[float, float]:  # noqa: ANN001
