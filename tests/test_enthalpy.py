@@ -280,10 +280,13 @@ def test_euler_with_a_table_stays_within_half_a_kelvin():
     [{"specific_heat_table": "250:1800, 600:1800"}, {"conductivity_table": "250:0.13, 600:0.13"}],
 )
 def test_constant_tables_reproduce_the_default_method(table):
-    """Heun's steps, then the implicit cooldown: a constant table changes nothing."""
+    """Heun's steps, then the implicit cooldown: a constant table changes nothing. (With a
+    table the default is Heun's: the third-order method below 20,000 elements gives way to
+    it, its tabled kernel.)"""
     tp = gd.rectangle(3, 8, 6)
-    ref = gd.simulate(tp, gd.Parameters(cooldown=60.0))
+    ref = gd.simulate(tp, gd.Parameters(cooldown=60.0, method="heun+trbdf2"))
     got = gd.simulate(tp, gd.Parameters(cooldown=60.0, **table))
+    assert got.attrs["method"] == ref.attrs["method"] == "heun+trbdf2"
     assert got.attrs["n_steps"] == ref.attrs["n_steps"]
     assert np.nanmax(np.abs(got.temperature.values - ref.temperature.values)) < 1e-9
 
