@@ -61,7 +61,7 @@ def block_accuracy(layers: int = 20, rows: int = 35, columns: int = 35) -> None:
 
 
 def thin_layers(layers: int = 10, rows: int = 20, columns: int = 20) -> None:
-    """Blocks of 0.2 and 0.1 mm layers: both methods against Heun at a fortieth of the
+    """Blocks of 0.2 and 0.1 mm layers: the methods against Heun at a fortieth of the
     stability limit, at every frame (the limit scales with the element size squared)."""
     import dataclasses
 
@@ -75,7 +75,7 @@ def thin_layers(layers: int = 10, rows: int = 20, columns: int = 20) -> None:
         start = time.perf_counter()
         ref = gd.simulate(tp, fine)
         ref_wall = time.perf_counter() - start
-        for method in ("heun+trbdf2", "multirate"):
+        for method in ("heun+trbdf2", "rk3+trbdf2", "multirate"):
             ds = gd.simulate(tp, dataclasses.replace(base, method=method))
             print(
                 f"{height * 1e3:.1f} mm layers ({layers * rows * columns:,} elements, "

@@ -246,10 +246,11 @@ class Parameters:
     """Time integration (docs/performance.md): ``"auto"``, ``"rk3+trbdf2"`` below
     ``multirate_min_elements`` elements and ``"multirate"`` from there; ``"heun+trbdf2"``,
     Heun's second-order explicit steps while printing and 3 s more, then TR-BDF2 with
-    growing steps; ``"rk3+trbdf2"``, the same with third-order Runge-Kutta steps twice as
-    long (``"heun+trbdf2"`` with a property table or radiation); ``"multirate"``, Heun's
-    steps for the newest elements only and TR-BDF2 steps for the rest; ``"euler+trbdf2"``,
-    as ``"heun+trbdf2"`` with forward Euler at a finer step; ``"euler"``, forward Euler
+    growing steps; ``"rk3+trbdf2"``, the same with third-order Runge-Kutta steps 2.5 times
+    as long (``"heun+trbdf2"`` with a property table or radiation; ``"auto"`` takes the one
+    of the two with fewer flux evaluations); ``"multirate"``, Heun's steps for the newest
+    elements only and TR-BDF2 steps for the rest; ``"euler+trbdf2"``, as
+    ``"heun+trbdf2"`` with forward Euler at a finer step; ``"euler"``, forward Euler
     throughout (the paper's, the reference)."""
     multirate_min_elements: int = param(
         20_000, "1", Check("integer", low=0.0, high=1e12, low_open=True)
@@ -291,9 +292,9 @@ class Parameters:
     cooldown_max_step: float = param(16.0, "s", up_to(TIMES))
     """Longest implicit step after the print, s (frames in between are interpolated)."""
     time_step: float | None = param(None, "s", up_to(TIMES, optional=True))
-    """Largest explicit step, s. ``None``: the deposition interval (spacing / speed), at
-    most a fifth (``euler``), a tenth (``heun+trbdf2``) or a fortieth (``euler+trbdf2``) of
-    the stability limit."""
+    """Largest explicit step, s. ``None``: for ``euler`` the deposition interval (spacing /
+    speed), at most a fifth of the stability limit; a fourth (``rk3+trbdf2``), a tenth
+    (``heun+trbdf2``, ``multirate``) or a fortieth (``euler+trbdf2``) of it."""
     output_interval_printing: float | None = param(None, "s", up_to(TIMES, optional=True))
     """Spacing of saved frames while printing, s. ``None``: 0.1 s, widened for big parts
     (see ``output_max_values``)."""

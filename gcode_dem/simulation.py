@@ -93,7 +93,8 @@ def build_model(toolpath: Toolpath, params: Parameters | None = None) -> Model:
             f"ambient {params.ambient_temperature:g} K"
         )
     rel_time = elements.deposition_time - elements.deposition_time[0]
-    params = _resolve_numerics(params, len(elements), float(rel_time[-1]))
+    limit = network.stability_limit(float(dep_temp.max()))
+    params = _resolve_numerics(params, len(elements), rel_time, limit)
     schedule = make_schedule(rel_time, params)
     dt = choose_time_step(network, _deposition_interval(elements), float(dep_temp.max()), params)
     convection = _fan_schedule(toolpath, elements.deposition_time[0], params)
@@ -102,11 +103,15 @@ def build_model(toolpath: Toolpath, params: Parameters | None = None) -> Model:
     )
 
 
-def _resolve_numerics(params: Parameters, n: int, print_time: float) -> Parameters:
+def _resolve_numerics(
+    params: Parameters, n: int, deposition_time: np.ndarray, stability_limit: float
+) -> Parameters:
     """Parameters with ``method = "auto"`` and automatic frame spacings made definite."""
     changes: dict = {}
+    print_time = float(deposition_time[-1])
     if params.method == "auto":
-        changes["method"] = resolve_method(params, n)
+        intervals = np.diff(np.unique(deposition_time)) / stability_limit
+        changes["method"] = resolve_method(params, n, intervals)
     printing, cooling = params.output_interval_printing, params.output_interval_cooling
     if printing is None or cooling is None:
         base_p = printing or FRAME_SPACING_PRINTING

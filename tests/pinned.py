@@ -14,7 +14,8 @@ bond times and times above Tg by up to 0.07 s, closer to the fine references; an
 slow set's conjugate gradients went to 1e-7: the multirate cases' elements up to 0.6 mK,
 their bond times up to 0.3 ms; and when the default below 20,000 elements went from
 ``heun+trbdf2`` to ``rk3+trbdf2``, third-order steps at a fifth of the stability limit:
-the default cases closer to the fine references, Heun's cases added as they were)."""
+the default cases closer to the fine references, Heun's cases added as they were; and when
+they went to a fourth, no longer capped at the median deposition interval)."""
 
 from __future__ import annotations
 

@@ -43,7 +43,7 @@ def test_default_method_within_half_a_kelvin_of_the_reference(source):
     assert fast.attrs["energy_balance_relative_error"] < 1e-9
     assert fast.attrs["n_steps"] < ref.attrs["n_steps"] / 50
     # the finer-step Heun and Euler variants meet the bound too, the third-order method
-    # at a fifth of the stability limit closer than Heun's at a tenth
+    # at a fourth of the stability limit closer than Heun's at a tenth
     heun = gd.simulate(source(), gd.Parameters(method="heun+trbdf2"))
     heun_worst = np.nanmax(np.abs(heun.temperature.values - ref.temperature.values))
     assert worst < heun_worst < BOUND_K

@@ -114,13 +114,18 @@ def test_default_steps():
     slow = gd.Parameters(extruder_speed=0.001, method="euler")  # 0.4 s per element
     model = gd.build_model(gd.rectangle(2, 3, 3, slow), slow)
     assert model.time_step == pytest.approx(model.network.stability_limit(493.0) / 5)
-    # the default method steps at the deposition interval, at most a fifth of the limit
+    # the default method steps at a fourth of the limit (10 ms: one step per 8 ms
+    # deposition interval), whatever the interval
     model = gd.build_model(gd.paper_dataset(1))
     assert model.params.method == "rk3+trbdf2"
-    assert model.time_step == pytest.approx(0.0004 / 0.05)
-    slow = dataclasses.replace(slow, method="auto")
-    model = gd.build_model(gd.rectangle(2, 3, 3, slow), slow)
-    assert model.time_step == pytest.approx(model.network.stability_limit(493.0) / 5)
+    assert model.time_step == pytest.approx(model.network.stability_limit(493.0) / 4)
+    assert 0.0004 / 0.05 < model.time_step < 0.011
+    # where Heun's steps at a tenth take fewer flux evaluations (two a step against three,
+    # one step per deposition either way): 2 ms per element, a tenth of the limit 4 ms
+    fast = gd.Parameters(extruder_speed=0.2)
+    model = gd.build_model(gd.paper_dataset(1, fast), fast)
+    assert model.params.method == "heun+trbdf2"
+    assert model.time_step == pytest.approx(model.network.stability_limit(493.0) / 10)
     # Heun's steps at a tenth of the limit while printing (about 4 ms)
     p = gd.Parameters(method="heun+trbdf2")
     model = gd.build_model(gd.paper_dataset(1, p), p)

@@ -15,6 +15,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
+import numpy as np
+
 from ..errors import ParameterError
 from ..network import Network
 from ..parameters import Parameters
@@ -52,27 +54,40 @@ class Method:
 #: reference; a fifth of the limit). "euler+trbdf2": Euler while printing and 3 s more, then
 #: the implicit cooldown (a fortieth: then within 0.25 K of a 0.5 ms run on the paper's
 #: parts). "heun+trbdf2": the same with Heun's second-order steps (a tenth). "rk3+trbdf2":
-#: the same with third-order Runge-Kutta steps (a fifth: closer to the fine run than Heun's
-#: at a tenth, for three flux evaluations a step instead of four; Heun's with property
-#: tables or radiation). "multirate": Heun's steps for the newest elements, TR-BDF2 for
-#: the rest (docs/performance.md).
+#: the same with third-order Runge-Kutta steps (a fourth: closer to the fine run than
+#: Heun's at a tenth, three flux evaluations a step against Heun's two; Heun's with
+#: property tables or radiation). "multirate": Heun's steps for the newest elements,
+#: TR-BDF2 for the rest (docs/performance.md).
 METHODS: dict[str, Method] = {
     "euler": Method(Explicit("euler", implicit_cooldown=False), 5.0),
     "euler+trbdf2": Method(Explicit("euler", implicit_cooldown=True), 40.0),
     "heun+trbdf2": Method(Explicit("heun", implicit_cooldown=True), 10.0),
-    "rk3+trbdf2": Method(Explicit("rk3", implicit_cooldown=True), 5.0, "heun+trbdf2"),
+    "rk3+trbdf2": Method(Explicit("rk3", implicit_cooldown=True), 4.0, "heun+trbdf2"),
     "multirate": Method(Multirate(), 10.0, with_radiation="heun+trbdf2"),
 }
 #: With a property table the Euler methods step at most this fraction of the limit.
 ENTHALPY_STABILITY_FRACTION = 40.0
 
 
-def resolve_method(params: Parameters, n: int) -> str:
+def resolve_method(params: Parameters, n: int, intervals: np.ndarray | None = None) -> str:
     """``params.method`` made definite for a part of ``n`` elements: ``"auto"`` is
-    ``"multirate"`` from ``multirate_min_elements`` on, ``"rk3+trbdf2"`` below."""
+    ``"multirate"`` from ``multirate_min_elements`` on; below it, of the explicit methods
+    that meet the bound at their steps, the one with fewer flux evaluations over the
+    deposition ``intervals``, in units of the stability limit (the third-order one by
+    default and on a tie: it is the closer to the fine run)."""
     if params.method != "auto":
         return params.method
-    return "multirate" if n >= params.multirate_min_elements else "rk3+trbdf2"
+    if n >= params.multirate_min_elements:
+        return "multirate"
+    if intervals is None or not len(intervals):
+        return "rk3+trbdf2"
+
+    def evaluations(name: str, stages: int) -> float:
+        steps = np.ceil(intervals * METHODS[name].stability_fraction * (1 - 1e-12))
+        return stages * float(steps.sum())
+
+    rk3, heun = evaluations("rk3+trbdf2", 3), evaluations("heun+trbdf2", 2)
+    return "rk3+trbdf2" if rk3 <= heun else "heun+trbdf2"
 
 
 def method_name(problem: Problem) -> str:
@@ -152,10 +167,11 @@ def choose_time_step(
 ) -> float:
     """The largest step the stepper may take, s.
 
-    ``params.time_step`` if set (refused above the stability limit), else the nominal
-    deposition interval capped at the method's fraction of the stability limit: at the
-    limit itself the fastest mode would flip sign every step; at a fifth its Euler factor
-    stays above 0.6.
+    ``params.time_step`` if set (refused above the stability limit), else the method's
+    fraction of the stability limit (at the limit itself the fastest mode would flip sign
+    every step; at a fifth its Euler factor stays above 0.6), for ``"euler"`` (the
+    paper's) at most the nominal deposition interval. (Steps stop at every deposition
+    anyway; capped at the median interval, every interval a little longer took two.)
     """
     limit = network.stability_limit(max_temperature)
     if params.time_step is not None:
@@ -174,4 +190,6 @@ def choose_time_step(
         # stepped by Euler throughout (first order): a fortieth of the limit keeps it
         # within 0.25 K of a fine run (1.07 K at a tenth; tests/test_enthalpy.py)
         fraction = max(fraction, ENTHALPY_STABILITY_FRACTION)
-    return float(min(nominal_interval, limit / fraction))
+    if params.method == "euler":
+        return float(min(nominal_interval, limit / fraction))
+    return float(limit / fraction)

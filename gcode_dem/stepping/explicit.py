@@ -44,9 +44,10 @@ IMPLICIT_FIRST_STEP = 0.25
 
 
 def load_compiled(record: ElementRecord | None) -> Callable | None:
-    """The compiled Heun stepper's factory, ``f(K)`` -> a ``heun_steps`` for operators of
-    ``K`` (:mod:`gcode_dem.stepping.compiled`), and the record's compiled step set; None,
-    with a warning, where numba cannot be imported. (numba is imported here, only by the
+    """The compiled explicit stepper's factory, ``f(K, rk3=False)`` -> a ``heun_steps``
+    (``rk3_steps`` with ``rk3``) for operators of ``K`` (:mod:`gcode_dem.stepping.compiled`),
+    and the record's compiled step set; None, with a warning, where numba cannot be
+    imported. (numba is imported here, only by the
     steppers of parts of ``compiled_min_elements`` or more.)"""
     try:
         from .compiled import RECORD_KERNELS, CompiledHeun
@@ -86,8 +87,8 @@ class _ExplicitRun:
         self.nonlinear = problem.nonlinear
         # property tables: Heun's (or Euler's) kernel on the enthalpy, then the implicit
         # cooldown as without them; radiation: Euler's steps to the end
-        # (the tabled kernel is Heun's: a table's method is "heun+trbdf2", resolve_method)
-        self.heun = method.scheme in ("heun", "rk3") and not self.use_radiation
+        # (with a table or radiation "rk3+trbdf2" gives way to "heun+trbdf2": method_name)
+        self.euler = method.scheme == "euler" or self.use_radiation
         self.tabled = problem.network.nonlinear and not self.use_radiation
         self.implicit_cooldown = method.implicit_cooldown and not self.use_radiation
         p, sched, eps = problem.params, problem.schedule, EVENT_RESOLUTION
@@ -105,11 +106,11 @@ class _ExplicitRun:
         self.K = problem.conductance_matrix
         self.add_k = product_adder(self.K)
         rk3 = method.scheme == "rk3"
-        self.heun_steps: Callable = rk3_steps if rk3 else heun_steps
-        if self.heun and not self.tabled and problem.n >= p.compiled_min_elements:
+        self.explicit_steps: Callable = rk3_steps if rk3 else heun_steps
+        if not self.euler and not self.tabled and problem.n >= p.compiled_min_elements:
             factory = load_compiled(observers.record)
             if factory is not None:
-                self.heun_steps = factory(self.K, rk3=rk3)
+                self.explicit_steps = factory(self.K, rk3=rk3)
         # ((dt, slope), A T adder) of the augmented Euler step after the print
         self.cached: tuple[tuple[float, float], Callable] | None = None
         self.k = 0  # the next event
@@ -153,7 +154,7 @@ class _ExplicitRun:
             dt = interval / m
             # only the deposited elements (a prefix) change; after the print all of them
             na = int(self.group[k + 1])
-            if cooling and not self.nonlinear and not self.heun:
+            if cooling and not self.nonlinear and self.euler:
                 self._augmented(t_k, dt, m)
             else:
                 self._steps(t_k, dt, m, na, cooling)
@@ -161,7 +162,7 @@ class _ExplicitRun:
         return None
 
     def _steps(self, t_k: float, dt: float, m: int, na: int, cooling: bool) -> None:
-        """``m`` steps of Heun's or Euler's on the first ``na`` elements."""
+        """``m`` explicit steps of the method's scheme on the first ``na`` elements."""
         st, problem = self.state, self.problem
         p = problem.params
         t_amb = p.ambient_temperature
@@ -190,10 +191,10 @@ class _ExplicitRun:
             conduction=conduction,
         )
         record = self.observers.record
-        if self.heun and self.tabled:
+        if not self.euler and self.tabled:
             lost, gained = heun_steps_tabled(op, st.T, tp, offsets, float(t_k), record, not cooling)
-        elif self.heun:
-            lost, gained, _ = self.heun_steps(
+        elif not self.euler:
+            lost, gained, _ = self.explicit_steps(
                 op, st.T, tp, offsets, float(t_k), record, not cooling
             )
         else:
