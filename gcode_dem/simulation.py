@@ -96,7 +96,7 @@ def build_model(toolpath: Toolpath, params: Parameters | None = None) -> Model:
     limit = network.stability_limit(float(dep_temp.max()))
     params = _resolve_numerics(params, len(elements), rel_time, limit)
     schedule = make_schedule(rel_time, params)
-    dt = choose_time_step(network, _deposition_interval(elements), float(dep_temp.max()), params)
+    dt = choose_time_step(network, _deposition_interval(elements), limit, params)
     convection = _fan_schedule(toolpath, elements.deposition_time[0], params)
     return Model(
         toolpath, params, elements, contacts, network, rel_time, dep_temp, schedule, dt, convection

@@ -360,6 +360,19 @@ def _record_step(t0, dt, before, after, n, flags, el, el_s, con, con_s, rows):
 
 
 @numba.njit(**_NJIT)
+def _heun_step(i, offsets, plate, op, T, n, sums, before, k1, k2):
+    """One step of kernels.heun_steps (its arithmetic in its order), ``before`` set."""
+    _increment(k1, op, T, plate[i], offsets[i], n)
+    for r in range(n):
+        T[r] = before[r] + k1[r]
+        sums[r] += before[r]
+        sums[r] += T[r]
+    _increment(k2, op, T, plate[i + 1], offsets[i + 1], n)
+    for r in range(n):
+        T[r] = before[r] + (k2[r] + k1[r]) * 0.5
+
+
+@numba.njit(**_NJIT)
 def _rk3_step(i, offsets, plate, op, T, n, sums, before, k):
     """One step of kernels.rk3_steps (its arithmetic in its order), ``before`` set."""
     s0, s1 = offsets[i], offsets[i + 1]
@@ -394,14 +407,7 @@ def _steps(i_start, m, offsets, plate, t_ref, op, T, n, scratch, stride, rec, rk
         if rk3:
             _rk3_step(i, offsets, plate, op, T, n, sums, before, k1)
         else:
-            _increment(k1, op, T, plate[i], offsets[i], n)
-            for r in range(n):
-                T[r] = before[r] + k1[r]
-                sums[r] += before[r]
-                sums[r] += T[r]
-            _increment(k2, op, T, plate[i + 1], offsets[i + 1], n)
-            for r in range(n):
-                T[r] = before[r] + (k2[r] + k1[r]) * 0.5
+            _heun_step(i, offsets, plate, op, T, n, sums, before, k1, k2)
         if not flags[0]:
             continue
         if i % stride == 0:

@@ -163,9 +163,10 @@ def run(problem: Problem, observers: Observers) -> tuple[EnergyBalance, int]:
 
 
 def choose_time_step(
-    network: Network, nominal_interval: float, max_temperature: float, params: Parameters
+    network: Network, nominal_interval: float, limit: float, params: Parameters
 ) -> float:
-    """The largest step the stepper may take, s.
+    """The largest step the stepper may take, s, on ``network`` of stability limit
+    ``limit``, s (:meth:`Network.stability_limit` at the hottest deposition).
 
     ``params.time_step`` if set (refused above the stability limit), else the method's
     fraction of the stability limit (at the limit itself the fastest mode would flip sign
@@ -173,7 +174,6 @@ def choose_time_step(
     paper's) at most the nominal deposition interval. (Steps stop at every deposition
     anyway; capped at the median interval, every interval a little longer took two.)
     """
-    limit = network.stability_limit(max_temperature)
     if params.time_step is not None:
         if params.time_step > limit:
             raise ParameterError(
