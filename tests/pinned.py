@@ -65,6 +65,8 @@ CASES = {
         "bambustudio1.9.7_printsim_square_ring_plate_1.gcode", method="multirate"
     ),
 }
+#: The cases without implicit solves: their arithmetic is the same on every machine.
+EXPLICIT = frozenset({"dataset1_euler", "dataset1_radiation"})
 
 
 def reduce(ds) -> dict[str, np.ndarray]:
