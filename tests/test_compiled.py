@@ -219,3 +219,31 @@ def test_compiled_depositions_change_the_state_as_its_own_code():
     assert np.array_equal(air, np.concatenate([a for _, a in at_event]))
     assert np.array_equal(ptr, np.concatenate([[0], np.cumsum([len(e) for e in ends])]))
     assert hi[-1] == states[0].na and (hi[:-1] == lo[1:]).all() and (hi - lo)[-1] == 4
+
+
+@pytest.mark.parametrize("held", [False, True])
+def test_compiled_conjugate_gradients_are_numpys_to_the_bit(held):
+    """The slow solves' element-wise passes fused into compiled loops: the same iterates,
+    so the same solution to the bit, and that solution solves the system."""
+    import scipy.sparse as sp
+
+    from gcode_dem.stepping.kernels import NUMPY_CG, jacobi_cg, product_adder
+
+    net = gd.build_model(gd.rectangle(4, 6, 7)).network
+    K = net.conductance_matrix()
+    n = K.shape[0]
+    coef = net.capacity / 0.05 + 0.5 * (np.asarray(K.sum(axis=1)).ravel() + 1e-3)
+    rng = np.random.default_rng(3)
+    b, x0 = 1e-2 * rng.random(n) + coef * 400.0, np.full(n, 390.0)
+    rows = np.arange(0, n, 7) if held else np.zeros(0, np.int64)
+    b[rows], x0[rows] = 0.0, 0.0
+    add_half_k = product_adder(-0.5 * K)
+    got = [
+        jacobi_cg(add_half_k, coef, b, x0, np.zeros(n), 1e-12, rows, loops=loops)
+        for loops in (NUMPY_CG, compiled.COMPILED_CG)
+    ]
+    assert np.array_equal(got[0], got[1])
+    free = np.setdiff1d(np.arange(n), rows)
+    A = (sp.diags_array(coef) - 0.5 * K).tocsr()[free][:, free]
+    assert np.allclose(A @ got[1][free], b[free], rtol=1e-9, atol=0)
+    assert np.all(got[1][rows] == 0.0)

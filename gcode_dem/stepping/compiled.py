@@ -38,6 +38,7 @@ from .kernels import (
     RK3_FOUR_THIRDS,
     RK3_THIRD,
     RK3_TWO_THIRDS,
+    CgLoops,
     Operator,
     _heun_books,
     heun_steps,
@@ -840,6 +841,30 @@ def _contact_args(record: ElementRecord, with_rows: bool = True) -> tuple:
         _rate_args(c.rate),
         arrays,
     )
+
+
+@numba.njit(**_NJIT)
+def _cg_direction(p, z, beta, first, coef, q):
+    """kernels._cg_direction in one pass."""
+    for i in range(len(q)):
+        v = z[i] if first else p[i] * beta + z[i]
+        p[i] = v
+        q[i] = coef[i] * v
+
+
+@numba.njit(**_NJIT)
+def _cg_update(x, r, p, q, alpha, inv, z):
+    """kernels._cg_update in one pass."""
+    for i in range(len(x)):
+        x[i] += p[i] * alpha
+        ri = r[i] - q[i] * alpha
+        r[i] = ri
+        z[i] = inv[i] * ri
+
+
+#: The conjugate gradients' element-wise passes fused (kernels.jacobi_cg's ``loops``): on
+#: the 125,000-element block's slow solves a quarter less time (docs/performance.md).
+COMPILED_CG = CgLoops(_cg_direction, _cg_update)
 
 
 class CompiledHeun:

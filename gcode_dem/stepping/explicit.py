@@ -25,6 +25,8 @@ import numpy as np
 from ..records import ElementRecord
 from .events import EVENT_RESOLUTION, merge_times, plate_temperature
 from .kernels import (
+    NUMPY_CG,
+    CgLoops,
     Operator,
     augmented_step_matrix,
     conduction_adder,
@@ -57,6 +59,18 @@ def load_compiled(record: ElementRecord | None) -> Callable | None:
     if record is not None:  # (the cooldown's steps after the print use it too)
         record.kernels = RECORD_KERNELS
     return CompiledHeun
+
+
+def cg_loops(compiled: bool) -> CgLoops:
+    """The conjugate gradients' compiled passes where asked for (parts of
+    ``compiled_min_elements`` or more) and numba can be imported, else numpy's."""
+    if compiled:
+        try:
+            from .compiled import COMPILED_CG
+        except ImportError:  # (the explicit steppers warn)
+            return NUMPY_CG
+        return COMPILED_CG
+    return NUMPY_CG
 
 
 @dataclass(frozen=True)

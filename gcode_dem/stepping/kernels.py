@@ -348,6 +348,47 @@ def product_adder(A: sp.csr_array) -> Callable[[np.ndarray, np.ndarray], None]:
     return add
 
 
+def _cg_direction(
+    p: np.ndarray, z: np.ndarray, beta: float, first: bool, coef: np.ndarray, q: np.ndarray
+) -> None:
+    """``p = beta p + z`` (``p = z`` the first time) and ``q = coef p``."""
+    if first:
+        p[:] = z
+    else:
+        p *= beta
+        p += z
+    np.multiply(coef, p, out=q)
+
+
+def _cg_update(
+    x: np.ndarray,
+    r: np.ndarray,
+    p: np.ndarray,
+    q: np.ndarray,
+    alpha: float,
+    inv: np.ndarray,
+    z: np.ndarray,
+) -> None:
+    """``x += alpha p``, ``r -= alpha q``, ``z = inv r`` (``q`` overwritten)."""
+    x += np.multiply(p, alpha, out=z)
+    r -= np.multiply(q, alpha, out=q)
+    np.multiply(inv, r, out=z)
+
+
+@dataclass(frozen=True)
+class CgLoops:
+    """The element-wise passes of :func:`jacobi_cg`, ``direction(p, z, beta, first, coef,
+    q)`` and ``update(x, r, p, q, alpha, inv, z)`` as the functions above: numpy's here,
+    one compiled loop each in :mod:`gcode_dem.stepping.compiled` (the same arithmetic in
+    the same order, so the same iterates to the bit)."""
+
+    direction: Callable[..., None] = _cg_direction
+    update: Callable[..., None] = _cg_update
+
+
+NUMPY_CG = CgLoops()
+
+
 def jacobi_cg(
     add_half_k: Callable[[np.ndarray, np.ndarray], None],
     coef: np.ndarray,
@@ -358,25 +399,27 @@ def jacobi_cg(
     held: np.ndarray | None = None,
     maxiter: int = 10_000,
     column_sums: np.ndarray | None = None,
+    loops: CgLoops = NUMPY_CG,
 ) -> np.ndarray:
     """Solve ``(diag(coef) - K/2) x = b`` by Jacobi-preconditioned conjugate gradients.
 
     The iterates of :func:`scipy.sparse.linalg.cg` with the same stopping rule (``||r|| <
-    rtol ||b||``), in about 9 passes over the vectors an iteration instead of 16.
-    ``add_half_k(v, out)`` adds ``-K/2 @ v`` to ``out`` (the product of the first
-    ``len(b)`` rows); ``pad`` is zero beyond ``len(b)`` and as long as ``K`` has columns
-    (the search direction lives in its head; it is zero again on return). Rows ``held``
-    stay at 0: ``b`` and ``x0`` are 0 there and so are the directions, so their columns
-    drop out. The residual's power is put back at the end (:func:`_put_back_residual`);
-    ``column_sums``, the matrix's column sums over the free rows (0 on held ones), saves
-    that a product.
+    rtol ||b||``), in about 9 passes over the vectors an iteration instead of 16 (5 with
+    compiled ``loops``). ``add_half_k(v, out)`` adds ``-K/2 @ v`` to ``out`` (the product
+    of the first ``len(b)`` rows); ``pad`` is zero beyond ``len(b)`` and as long as ``K``
+    has columns (the search direction lives in its head; it is zero again on return). Rows
+    ``held`` stay at 0: ``b`` and ``x0`` are 0 there and so are the directions, so their
+    columns drop out. The residual's power is put back at the end
+    (:func:`_put_back_residual`); ``column_sums``, the matrix's column sums over the free
+    rows (0 on held ones), saves that a product.
     """
     n = len(b)
     bnorm = float(np.sqrt(b @ b))
     if bnorm == 0.0:
         return np.zeros(n)
     inv = 1.0 / coef
-    if held is not None and len(held):
+    held = held if held is not None and len(held) else None
+    if held is not None:
         inv[held] = 0.0
     p = pad[:n]
     x, q = x0.copy(), np.empty(n)
@@ -384,31 +427,27 @@ def jacobi_cg(
     def product(v: np.ndarray) -> np.ndarray:  # q = A v, v the head of pad
         np.multiply(coef, v, out=q)
         add_half_k(pad, q)
-        if held is not None and len(held):
+        if held is not None:
             q[held] = 0.0
         return q
 
     p[:] = x
     r = b - product(p)
     tol = rtol * bnorm
-    z = np.empty(n)
+    z = np.multiply(inv, r)
     rho_prev = 0.0
     for it in range(maxiter):
         if float(np.sqrt(r @ r)) < tol:
             break
-        np.multiply(inv, r, out=z)
         rho = float(r @ z)
         if rho == 0.0:  # (exactly solved)
             break
-        if it:
-            p *= rho / rho_prev
-            p += z
-        else:
-            p[:] = z
-        product(p)
+        loops.direction(p, z, rho / rho_prev if it else 0.0, it == 0, coef, q)
+        add_half_k(pad, q)  # (q = A p)
+        if held is not None:
+            q[held] = 0.0
         alpha = rho / float(p @ q)
-        x += np.multiply(p, alpha, out=z)  # (z is free until the next iteration)
-        r -= np.multiply(q, alpha, out=q)
+        loops.update(x, r, p, q, alpha, inv, z)
         rho_prev = rho
     else:  # pragma: no cover - the matrix is SPD and diagonally dominant
         raise RuntimeError(f"conjugate gradients did not converge in {maxiter} iterations")
@@ -452,19 +491,26 @@ def cached_solver(
     capacity: np.ndarray,
     h: float,
     reuse: bool,
+    loops: CgLoops = NUMPY_CG,
 ) -> Callable[[np.ndarray], np.ndarray]:
-    """The solver of ``(C/h + L/2) x = b``, factorised once for steps that recur."""
+    """The solver of ``(C/h + L/2) x = b``, factorised once for steps that recur
+    (``loops``: those of the conjugate gradients beyond DIRECT_SOLVE_LIMIT)."""
     key = float(f"{h:.12g}")
     if key in cache:
         return cache[key]
-    solver = _implicit_solver(K, diag, capacity, h, direct=reuse)
+    solver = _implicit_solver(K, diag, capacity, h, direct=reuse, loops=loops)
     if reuse:
         cache[key] = solver
     return solver
 
 
 def _implicit_solver(
-    K: sp.csr_array, diag: np.ndarray, capacity: np.ndarray, h: float, direct: bool = True
+    K: sp.csr_array,
+    diag: np.ndarray,
+    capacity: np.ndarray,
+    h: float,
+    direct: bool = True,
+    loops: CgLoops = NUMPY_CG,
 ) -> Callable[[np.ndarray], np.ndarray]:
     """Solver of ``(C/h + L/2) x = b`` for the fixed network, ``L = diag - K``.
 
@@ -496,7 +542,15 @@ def _implicit_solver(
     def solve(b: np.ndarray, guess: np.ndarray | None = None) -> np.ndarray:
         x0 = guess if guess is not None else last[0] if last else b / coef
         x = jacobi_cg(
-            add_half_k, coef, b, x0, pad, CG_TOLERANCE, maxiter=1000, column_sums=column_sums
+            add_half_k,
+            coef,
+            b,
+            x0,
+            pad,
+            CG_TOLERANCE,
+            maxiter=1000,
+            column_sums=column_sums,
+            loops=loops,
         )
         last[:] = [x]
         return x
