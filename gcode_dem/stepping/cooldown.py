@@ -209,8 +209,10 @@ class Cooldown:
             if tracking:
                 # crossings of Tg located on the curve, not on a chord of the step
                 pieces = np.linspace(0.0, h, RECORD_PIECES + 1)
-                for s0, s1 in zip(pieces[:-1], pieces[1:], strict=True):
-                    record.step(t + s0, s1 - s0, curve(s0), curve(s1), False)
+                ends = [curve(s) for s in pieces]  # (each piece's end is the next's start)
+                for i in range(RECORD_PIECES):
+                    s0 = pieces[i]
+                    record.step(t + s0, pieces[i + 1] - s0, ends[i], ends[i + 1], False)
         heat = problem.network.enthalpy
         if heat is not None:  # the heat the step moved, C (x - T), goes into the enthalpy
             h1 = heat.enthalpy(T) + (capacity / problem.network.mass) * (x_end - T)
