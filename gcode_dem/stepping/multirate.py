@@ -378,8 +378,8 @@ class _Multirate:
 
         def solve(h: float, rhs: np.ndarray, guess: np.ndarray) -> np.ndarray:
             coef = self.capacity[:na] / h + 0.5 * self.st.diag[:na]
-            b, x0 = np.where(slow, rhs, 0.0), np.where(slow, guess, 0.0)
-            sums = np.where(slow, coef + k_sums, 0.0)
+            b, x0, sums = rhs.copy(), guess.copy(), coef + k_sums
+            b[fast_rows], x0[fast_rows], sums[fast_rows] = 0.0, 0.0, 0.0
             return jacobi_cg(
                 self.add_half_k,
                 coef,
@@ -520,17 +520,18 @@ class _Multirate:
         for tau, snapshot in zip(frame_times, run.frames, strict=True):
             s_ = tau - t0
             shown = np.full(self.n, np.nan)
-            shown[:na0] = np.where(slow, at_t0 + s_ * (a + s_ * b), 0.0)
+            shown[:na0] = at_t0 + s_ * (a + s_ * b)  # (the fast rows overwritten next)
             shown[fs.index] = snapshot
             shown[int(np.searchsorted(self.dep_time, tau + eps, side="right")) :] = np.nan
             self.sink.write(float(tau), shown, self.plate(float(tau)))
-        T[:na0] = np.where(slow, x_end, at_t0)
+        T[:na0] = x_end  # (the fast rows, held in the solves, overwritten next)
         T[fs.index] = tf
         if self.record is not None and sub is not None:
             # crossings on the slow elements' quadratic (the fast ones' chord: their
             # contacts among themselves are the sub-record's)
-            s_ = 0.5 * h
-            mid = np.where(slow, at_t0 + s_ * (a + s_ * b), 0.5 * (at_t0 + T[:na0]))
+            s_, fast = 0.5 * h, fs.index[: fs.n_old]
+            mid = at_t0 + s_ * (a + s_ * b)
+            mid[fast] = 0.5 * (at_t0[fast] + T[fast])
             printing = t0 < self.schedule.print_end
             self.record.step(t0, h, at_t0, T[:na0], printing=printing, mid=mid)
             self.record.put(fs.index, sub)
