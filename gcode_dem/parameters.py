@@ -260,8 +260,9 @@ class Parameters:
     compiled_min_elements: int = param(5_000, "1", Check("integer", low=0.0, high=1e12))
     """Parts of this many elements or more take the explicit steps (``"rk3+trbdf2"``,
     ``"heun+trbdf2"``, and ``"multirate"``'s fast set), the records' steps and the
-    conjugate gradients' vector passes in compiled code (numba, imported only then: its import and cached code cost a process 0.5-2 s,
-    which parts of 2,500 to 4,000 elements win back only just, 5,000 and more clearly with
+    implicit steps' vector passes in compiled code (numba, imported only then: its import
+    and cached code cost a process 0.5-2 s, which parts of 2,500 to 4,000 elements win
+    back only just, 5,000 and more clearly with
     ``"heun+trbdf2"``; with ``"rk3+trbdf2"`` a wash at 5,000-10,000); the same arithmetic as
     numpy's, results equal to rounding. 0: always; a number above the part's size: never
     (docs/performance.md)."""

@@ -14,6 +14,7 @@ import pytest
 import gcode_dem as gd
 from gcode_dem.records import ContactRecord, FollowedRows
 from gcode_dem.stepping import compiled
+from gcode_dem.stepping.kernels import trbdf2_step
 
 NEVER, ALWAYS = 10**12, 0
 
@@ -227,7 +228,7 @@ def test_compiled_conjugate_gradients_are_numpys_to_the_bit(held):
     so the same solution to the bit, and that solution solves the system."""
     import scipy.sparse as sp
 
-    from gcode_dem.stepping.kernels import NUMPY_CG, jacobi_cg, product_adder
+    from gcode_dem.stepping.kernels import NUMPY_LOOPS, jacobi_cg, product_adder
 
     net = gd.build_model(gd.rectangle(4, 6, 7)).network
     K = net.conductance_matrix()
@@ -240,10 +241,42 @@ def test_compiled_conjugate_gradients_are_numpys_to_the_bit(held):
     add_half_k = product_adder(-0.5 * K)
     got = [
         jacobi_cg(add_half_k, coef, b, x0, np.zeros(n), 1e-12, rows, loops=loops)
-        for loops in (NUMPY_CG, compiled.COMPILED_CG)
+        for loops in (NUMPY_LOOPS, compiled.COMPILED_LOOPS)
     ]
     assert np.array_equal(got[0], got[1])
     free = np.setdiff1d(np.arange(n), rows)
     A = (sp.diags_array(coef) - 0.5 * K).tocsr()[free][:, free]
     assert np.allclose(A @ got[1][free], b[free], rtol=1e-9, atol=0)
     assert np.all(got[1][rows] == 0.0)
+
+
+@pytest.mark.parametrize("sources", [False, True])
+def test_compiled_trbdf2_passes_are_numpys_to_the_bit(sources):
+    """A TR-BDF2 step with the compiled element-wise passes: the numpy step's results to
+    the bit, with and without the slow set's sources, guesses and booking weights."""
+    from gcode_dem.stepping.kernels import NUMPY_LOOPS, ImplicitSystem, cached_solver
+
+    model = gd.build_model(gd.rectangle(3, 5, 6))
+    net = model.network
+    K, n = net.conductance_matrix(), net.n
+    diag = np.asarray(K.sum(axis=1)).ravel() + net.plate_conductance + net.face_convection
+    rng = np.random.default_rng(5)
+    T = 330.0 + 150.0 * rng.random(n)
+    flux0 = K @ T - diag * T + net.face_convection * 300.0 + net.plate_conductance * 333.0
+    extra = (rng.standard_normal(n), rng.standard_normal(n)) if sources else None
+    guess = (T + 0.1, T - 0.2) if sources else None
+    weight = (rng.random(n) > 0.2).astype(float) if sources else None
+    got = []
+    for loops in (NUMPY_LOOPS, compiled.COMPILED_LOOPS):
+        cache: dict = {}
+
+        def solve(h, b, x0, loops=loops, cache=cache):  # noqa: ANN001, ANN202
+            return cached_solver(cache, K, diag, net.capacity, h, False, loops)(b, x0)
+
+        system = ImplicitSystem(
+            net.capacity, net.face_convection, net.plate_conductance, 300.0, solve, weight, loops
+        )
+        got.append(trbdf2_step(system, T, 0.3, (333.0, 332.9, 332.8), flux0, extra, guess))
+    for a, b in zip(*got, strict=True):
+        assert np.array_equal(a, b)
+    assert np.all(np.isfinite(got[1][1])) and got[1][2] != 0.0

@@ -38,7 +38,12 @@ from .kernels import (
     RK3_FOUR_THIRDS,
     RK3_THIRD,
     RK3_TWO_THIRDS,
-    CgLoops,
+    TRBDF2_A,
+    TRBDF2_B,
+    TRBDF2_GAMMA,
+    TRBDF2_Q0,
+    TRBDF2_Q1,
+    ImplicitLoops,
     Operator,
     _heun_books,
     heun_steps,
@@ -862,9 +867,60 @@ def _cg_update(x, r, p, q, alpha, inv, z):
         z[i] = inv[i] * ri
 
 
-#: The conjugate gradients' element-wise passes fused (kernels.jacobi_cg's ``loops``): on
-#: the 125,000-element block's slow solves a quarter less time (docs/performance.md).
-COMPILED_CG = CgLoops(_cg_direction, _cg_update)
+@numba.njit(**_NJIT)
+def _first_stage(rate, rhs, start, capacity, g, T, flux0, c_air, t_amb, gp, tp_mid, extra):
+    """kernels._first_stage in one pass."""
+    has_extra, has_start = len(extra) > 0, len(start) > 0
+    for i in range(len(T)):
+        r = flux0[i] / capacity[i]
+        rate[i] = r
+        v = capacity[i] / g * T[i] + 0.5 * (flux0[i] + c_air[i] * t_amb + gp[i] * tp_mid)
+        if has_extra:
+            v += 0.5 * extra[i]
+        rhs[i] = v
+        if has_start:
+            start[i] = T[i] + g * r
+
+
+@numba.njit(**_NJIT)
+def _second_stage(
+    rhs, guess_end, capacity, wh, x_mid, T, c_air, t_amb, gp, tp1, extra, rate, h_g, guess
+):  # noqa: E501
+    """kernels._second_stage in one pass."""
+    has_extra, guessed = len(extra) > 0, len(guess[0]) > 0
+    g0, g1 = guess
+    for i in range(len(T)):
+        v = capacity[i] / wh * (TRBDF2_A * x_mid[i] - TRBDF2_B * T[i]) + c_air[i] * t_amb
+        v += gp[i] * tp1
+        if has_extra:
+            v += extra[i]
+        rhs[i] = 0.5 * v
+        if guessed:
+            guess_end[i] = g1[i] + (x_mid[i] - g0[i]) / TRBDF2_GAMMA
+        else:
+            guess_end[i] = x_mid[i] + h_g * rate[i]
+
+
+@numba.njit(**_NJIT)
+def _step_books(
+    dev_air, dev_plate, weighted, T, x_mid, x_end, t_amb, plate_mean, c_air, gp, weight
+):  # noqa: E501
+    """kernels._step_books in one pass."""
+    has_weight = len(weight) > 0
+    air_w, gp_w = weighted
+    for i in range(len(T)):
+        m = TRBDF2_Q0 * (T[i] + x_mid[i]) + TRBDF2_Q1 * x_end[i]
+        dev_air[i] = m - t_amb
+        dev_plate[i] = plate_mean - m
+        if has_weight:
+            air_w[i] = weight[i] * c_air[i]
+            gp_w[i] = weight[i] * gp[i]
+
+
+#: The implicit steps' element-wise passes fused (kernels.jacobi_cg's ``loops`` and the
+#: TR-BDF2 step's): the 125,000-element block's slow solves a tenth to a quarter faster
+#: (docs/performance.md).
+COMPILED_LOOPS = ImplicitLoops(_cg_direction, _cg_update, _first_stage, _second_stage, _step_books)
 
 
 class CompiledHeun:

@@ -16,7 +16,7 @@ from collections.abc import Callable
 import numpy as np
 
 from .events import EVENT_RESOLUTION
-from .explicit import cg_loops
+from .explicit import implicit_loops
 from .kernels import TRBDF2_GAMMA, ImplicitSystem, cached_solver, trbdf2_step
 from .problem import Observers, Problem
 from .state import State
@@ -61,7 +61,7 @@ class Cooldown:
         self._cp: np.ndarray | None = None  # with a cp table: the cp the capacities hold
         self._k: np.ndarray | None = None  # with a k table: the k the conductances hold
         self._links: tuple | None = None  # (K, diag) at ``_k``
-        self.cg_loops = cg_loops(problem.n >= problem.params.compiled_min_elements)
+        self.loops = implicit_loops(problem.n >= problem.params.compiled_min_elements)
 
     def _capacity(self, T: np.ndarray) -> np.ndarray:
         """The capacities of this step, J/K: constant, or with a cp table ``m cp(T)`` taken
@@ -178,11 +178,11 @@ class Cooldown:
         solvers = self.solvers
 
         def solve(step: float, rhs: np.ndarray, guess: np.ndarray | None) -> np.ndarray:
-            solver = cached_solver(solvers, K, diag, capacity, step, recurs, self.cg_loops)
+            solver = cached_solver(solvers, K, diag, capacity, step, recurs, self.loops)
             return solver(rhs, guess)
 
         flux0 = K @ T - diag * T + c_air * t_amb + gp * tp0
-        system = ImplicitSystem(capacity, c_air, gp, t_amb, solve)
+        system = ImplicitSystem(capacity, c_air, gp, t_amb, solve, loops=self.loops)
         rate0 = flux0 / capacity
         guess = None
         if self._prev is not None:  # the trajectory's curvature from the last step

@@ -25,8 +25,8 @@ import numpy as np
 from ..records import ElementRecord
 from .events import EVENT_RESOLUTION, merge_times, plate_temperature
 from .kernels import (
-    NUMPY_CG,
-    CgLoops,
+    NUMPY_LOOPS,
+    ImplicitLoops,
     Operator,
     augmented_step_matrix,
     conduction_adder,
@@ -61,16 +61,16 @@ def load_compiled(record: ElementRecord | None) -> Callable | None:
     return CompiledHeun
 
 
-def cg_loops(compiled: bool) -> CgLoops:
-    """The conjugate gradients' compiled passes where asked for (parts of
+def implicit_loops(compiled: bool) -> ImplicitLoops:
+    """The implicit steps' compiled element-wise passes where asked for (parts of
     ``compiled_min_elements`` or more) and numba can be imported, else numpy's."""
     if compiled:
         try:
-            from .compiled import COMPILED_CG
+            from .compiled import COMPILED_LOOPS
         except ImportError:  # (the explicit steppers warn)
-            return NUMPY_CG
-        return COMPILED_CG
-    return NUMPY_CG
+            return NUMPY_LOOPS
+        return COMPILED_LOOPS
+    return NUMPY_LOOPS
 
 
 @dataclass(frozen=True)

@@ -235,12 +235,54 @@ def _heun_books(dt, m, air, gp, sums, plate, t_amb) -> tuple[float, float]:  # n
     return lost, gained
 
 
+def _first_stage(rate, rhs, start, capacity, g, T, flux0, c_air, t_amb, gp, tp_mid, extra) -> None:  # noqa: ANN001
+    """TR-BDF2's rate ``flux0 / C``, first stage's right-hand side and (``start`` not
+    empty) first guess ``T + g rate``, into the arrays given (``extra`` empty or the
+    stage's source)."""
+    np.divide(flux0, capacity, out=rate)
+    rhs[:] = capacity / g * T + 0.5 * (flux0 + c_air * t_amb + gp * tp_mid)
+    if len(extra):
+        rhs += 0.5 * extra
+    if len(start):
+        start[:] = T + g * rate
+
+
+def _second_stage(
+    rhs, guess_end, capacity, wh, x_mid, T, c_air, t_amb, gp, tp1, extra, rate, h_g, guess
+) -> None:  # noqa: ANN001, E501
+    """Half the second stage's right-hand side, and its first guess: the guessed
+    trajectory's error at the first stage grown linearly to the end (``guess`` the two
+    stages' guesses), else ``x_mid + h_g rate``."""
+    r = capacity / wh * (TRBDF2_A * x_mid - TRBDF2_B * T) + c_air * t_amb + gp * tp1
+    if len(extra):
+        r += extra
+    np.multiply(0.5, r, out=rhs)
+    if len(guess[0]):
+        guess_end[:] = guess[1] + (x_mid - guess[0]) / TRBDF2_GAMMA
+    else:
+        guess_end[:] = x_mid + h_g * rate
+
+
+def _step_books(
+    dev_air, dev_plate, weighted, T, x_mid, x_end, t_amb, plate_mean, c_air, gp, weight
+) -> None:  # noqa: ANN001, E501
+    """The step's mean temperature (its quadrature) less ambient, the plate's mean less
+    it, and (``weight`` not empty) the booked rows' air and plate conductances."""
+    mean_t = TRBDF2_Q0 * (T + x_mid) + TRBDF2_Q1 * x_end
+    np.subtract(mean_t, t_amb, out=dev_air)
+    np.subtract(plate_mean, mean_t, out=dev_plate)
+    if len(weight):
+        np.multiply(weight, c_air, out=weighted[0])
+        np.multiply(weight, gp, out=weighted[1])
+
+
 @dataclass(frozen=True, eq=False)
 class ImplicitSystem:
     """``C dT/dt = (K - D) T + air T_amb + gp T_plate`` as the TR-BDF2 step sees it.
 
     ``solve(step, rhs, guess)`` solves ``(C/step + (D - K)/2) x = rhs``; ``weight``
-    selects the elements whose exchange with air and plate is booked (all by default).
+    selects the elements whose exchange with air and plate is booked (all by default);
+    ``loops``, the step's element-wise passes (:class:`ImplicitLoops`).
     """
 
     capacity: np.ndarray
@@ -249,6 +291,7 @@ class ImplicitSystem:
     t_amb: float
     solve: Callable[[float, np.ndarray, np.ndarray | None], np.ndarray]
     weight: np.ndarray | None = None
+    loops: ImplicitLoops | None = None
 
 
 def trbdf2_step(
@@ -274,29 +317,34 @@ def trbdf2_step(
         the quadrature ``q0 (F0 + F_mid) + q1 F_end`` of the fluxes.
     """
     capacity, c_air, gp, t_amb = system.capacity, system.air, system.gp, system.t_amb
-    solve, weight = system.solve, system.weight
+    solve, weight, loops = system.solve, system.weight, system.loops or NUMPY_LOOPS
     g, wh = TRBDF2_GAMMA * h, TRBDF2_W * h
     tp0, tp_mid, tp1 = plate
-    rate = flux0 / capacity
-    rhs = capacity / g * T + 0.5 * (flux0 + c_air * t_amb + gp * tp_mid)
-    if extra is not None:
-        rhs += 0.5 * extra[0]
-    x_mid = solve(g, rhs, T + g * rate if guess is None else guess[0])
-    # stage 2: C (x - (a x_mid - b T)) / (w h) = (K - D) x + f(t + h)
-    rhs = capacity / wh * (TRBDF2_A * x_mid - TRBDF2_B * T) + c_air * t_amb + gp * tp1
-    if extra is not None:
-        rhs += extra[1]
-    # a guessed trajectory's error at gamma h, now known, grown linearly to h (6 % fewer
+    n = len(T)
+    rate, rhs, start = np.empty(n), np.empty(n), np.empty(n if guess is None else 0)
+    sources = (_NONE, _NONE) if extra is None else extra
+    loops.first(rate, rhs, start, capacity, g, T, flux0, c_air, t_amb, gp, tp_mid, sources[0])
+    x_mid = solve(g, rhs, start if guess is None else guess[0])
+    # stage 2: C (x - (a x_mid - b T)) / (w h) = (K - D) x + f(t + h); its guess the
+    # guessed trajectory's error at gamma h, now known, grown linearly to h (6 % fewer
     # conjugate-gradient iterations of the slow set than the guess alone)
-    guess_end = (
-        x_mid + (h - g) * rate if guess is None else guess[1] + (x_mid - guess[0]) / TRBDF2_GAMMA
-    )
-    x_end = solve(2 * wh, 0.5 * rhs, guess_end)
+    guess_end = np.empty(n)
+    guesses = (_NONE, _NONE) if guess is None else guess
+    loops.second(
+        rhs, guess_end, capacity, wh, x_mid, T, c_air, t_amb, gp, tp1, sources[1], rate,
+        h - g, guesses,
+    )  # fmt: skip
+    x_end = solve(2 * wh, rhs, guess_end)
     q0, q1 = TRBDF2_Q0, TRBDF2_Q1
-    mean_t = q0 * (T + x_mid) + q1 * x_end
-    air, plate_c = (c_air, gp) if weight is None else (weight * c_air, weight * gp)
-    lost = h * float(air @ (mean_t - t_amb))
-    gained = h * float(plate_c @ (q0 * (tp0 + tp_mid) + q1 * tp1 - mean_t))
+    dev_air, dev_plate = np.empty(n), np.empty(n)
+    booked = (np.empty(n), np.empty(n)) if weight is not None else (c_air, gp)
+    plate_mean = q0 * (tp0 + tp_mid) + q1 * tp1
+    loops.books(
+        dev_air, dev_plate, booked, T, x_mid, x_end, t_amb, plate_mean, c_air, gp,
+        _NONE if weight is None else weight,
+    )  # fmt: skip
+    lost = h * float(booked[0] @ dev_air)
+    gained = h * float(booked[1] @ dev_plate)
     return x_mid, x_end, lost, gained
 
 
@@ -376,17 +424,22 @@ def _cg_update(
 
 
 @dataclass(frozen=True)
-class CgLoops:
-    """The element-wise passes of :func:`jacobi_cg`, ``direction(p, z, beta, first, coef,
-    q)`` and ``update(x, r, p, q, alpha, inv, z)`` as the functions above: numpy's here,
-    one compiled loop each in :mod:`gcode_dem.stepping.compiled` (the same arithmetic in
-    the same order, so the same iterates to the bit)."""
+class ImplicitLoops:
+    """The element-wise passes of the implicit steps: :func:`jacobi_cg`'s ``direction(p, z,
+    beta, first, coef, q)`` and ``update(x, r, p, q, alpha, inv, z)``, and
+    :func:`trbdf2_step`'s ``first``, ``second`` and ``books``, as the functions above:
+    numpy's here, one compiled loop each in :mod:`gcode_dem.stepping.compiled` (the same
+    arithmetic in the same order, so the same results to the bit)."""
 
     direction: Callable[..., None] = _cg_direction
     update: Callable[..., None] = _cg_update
+    first: Callable[..., None] = _first_stage
+    second: Callable[..., None] = _second_stage
+    books: Callable[..., None] = _step_books
 
 
-NUMPY_CG = CgLoops()
+NUMPY_LOOPS = ImplicitLoops()
+_NONE = np.zeros(0)  # (an absent source or guess, for the loops)
 
 
 def jacobi_cg(
@@ -399,7 +452,7 @@ def jacobi_cg(
     held: np.ndarray | None = None,
     maxiter: int = 10_000,
     column_sums: np.ndarray | None = None,
-    loops: CgLoops = NUMPY_CG,
+    loops: ImplicitLoops = NUMPY_LOOPS,
 ) -> np.ndarray:
     """Solve ``(diag(coef) - K/2) x = b`` by Jacobi-preconditioned conjugate gradients.
 
@@ -491,7 +544,7 @@ def cached_solver(
     capacity: np.ndarray,
     h: float,
     reuse: bool,
-    loops: CgLoops = NUMPY_CG,
+    loops: ImplicitLoops = NUMPY_LOOPS,
 ) -> Callable[[np.ndarray], np.ndarray]:
     """The solver of ``(C/h + L/2) x = b``, factorised once for steps that recur
     (``loops``: those of the conjugate gradients beyond DIRECT_SOLVE_LIMIT)."""
@@ -510,7 +563,7 @@ def _implicit_solver(
     capacity: np.ndarray,
     h: float,
     direct: bool = True,
-    loops: CgLoops = NUMPY_CG,
+    loops: ImplicitLoops = NUMPY_LOOPS,
 ) -> Callable[[np.ndarray], np.ndarray]:
     """Solver of ``(C/h + L/2) x = b`` for the fixed network, ``L = diag - K``.
 

@@ -46,7 +46,7 @@ from ..parameters import Parameters
 from ..records import ElementRecord
 from .cooldown import IMPLICIT_GROWTH
 from .events import EVENT_RESOLUTION, merge_times, plate_temperature
-from .explicit import Handover, cg_loops, load_compiled
+from .explicit import Handover, implicit_loops, load_compiled
 from .kernels import (
     TRBDF2_GAMMA,
     TRBDF2_Q0,
@@ -336,7 +336,7 @@ class _Multirate:
         self.t, self.h_ladder = 0.0, self.macro  # where the run is, the pauses' step
         big = n >= self.params.compiled_min_elements
         self.compiled = load_compiled(self.record) if big else None
-        self.cg_loops = cg_loops(self.compiled is not None)
+        self.loops = implicit_loops(self.compiled is not None)
 
     # ------------------------------------------------------------------ state
     def plate(self, t: float) -> float:
@@ -389,7 +389,7 @@ class _Multirate:
                 SLOW_CG_TOLERANCE,
                 fast_rows,
                 column_sums=sums,
-                loops=self.cg_loops,
+                loops=self.loops,
             )
 
         return solve
@@ -419,6 +419,7 @@ class _Multirate:
             self.t_amb,
             solve,
             weight=slow.astype(float),  # the fast rows' exchange is the fast set's to book
+            loops=self.loops,
         )
         plate = (self.plate(t0), self.plate(t0 + g), self.plate(t0 + h))
         x_mid, x_end, lost, gained = trbdf2_step(
