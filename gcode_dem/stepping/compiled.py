@@ -885,7 +885,7 @@ def _first_stage(rate, rhs, start, capacity, g, T, flux0, c_air, t_amb, gp, tp_m
 @numba.njit(**_NJIT)
 def _second_stage(
     rhs, guess_end, capacity, wh, x_mid, T, c_air, t_amb, gp, tp1, extra, rate, h_g, guess
-):  # noqa: E501
+):
     """kernels._second_stage in one pass."""
     has_extra, guessed = len(extra) > 0, len(guess[0]) > 0
     g0, g1 = guess
@@ -904,7 +904,7 @@ def _second_stage(
 @numba.njit(**_NJIT)
 def _step_books(
     dev_air, dev_plate, weighted, T, x_mid, x_end, t_amb, plate_mean, c_air, gp, weight
-):  # noqa: E501
+):
     """kernels._step_books in one pass."""
     has_weight = len(weight) > 0
     air_w, gp_w = weighted

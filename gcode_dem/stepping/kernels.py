@@ -235,7 +235,9 @@ def _heun_books(dt, m, air, gp, sums, plate, t_amb) -> tuple[float, float]:  # n
     return lost, gained
 
 
-def _first_stage(rate, rhs, start, capacity, g, T, flux0, c_air, t_amb, gp, tp_mid, extra) -> None:  # noqa: ANN001
+def _first_stage(  # noqa: ANN001
+    rate, rhs, start, capacity, g, T, flux0, c_air, t_amb, gp, tp_mid, extra
+) -> None:
     """TR-BDF2's rate ``flux0 / C``, first stage's right-hand side and (``start`` not
     empty) first guess ``T + g rate``, into the arrays given (``extra`` empty or the
     stage's source)."""
@@ -247,9 +249,9 @@ def _first_stage(rate, rhs, start, capacity, g, T, flux0, c_air, t_amb, gp, tp_m
         start[:] = T + g * rate
 
 
-def _second_stage(
+def _second_stage(  # noqa: ANN001
     rhs, guess_end, capacity, wh, x_mid, T, c_air, t_amb, gp, tp1, extra, rate, h_g, guess
-) -> None:  # noqa: ANN001, E501
+) -> None:
     """Half the second stage's right-hand side, and its first guess: the guessed
     trajectory's error at the first stage grown linearly to the end (``guess`` the two
     stages' guesses), else ``x_mid + h_g rate``."""
@@ -263,9 +265,9 @@ def _second_stage(
         guess_end[:] = x_mid + h_g * rate
 
 
-def _step_books(
+def _step_books(  # noqa: ANN001
     dev_air, dev_plate, weighted, T, x_mid, x_end, t_amb, plate_mean, c_air, gp, weight
-) -> None:  # noqa: ANN001, E501
+) -> None:
     """The step's mean temperature (its quadrature) less ambient, the plate's mean less
     it, and (``weight`` not empty) the booked rows' air and plate conductances."""
     mean_t = TRBDF2_Q0 * (T + x_mid) + TRBDF2_Q1 * x_end
