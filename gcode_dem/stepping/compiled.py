@@ -7,8 +7,10 @@ of the time. This module does the same arithmetic in the same order in compiled 
 temperatures come out bitwise the same), the contacts a reheated element brings back
 included. What only the records' own code does, a rebuild of the followed rows or room
 for more of them (:meth:`ContactRecord.prepare`), runs before such a record step: the loop
-stops there and :func:`record_step` takes it. Loaded by
-:func:`gcode_dem.stepping.explicit.load_compiled`, only for parts of
+stops there and :func:`record_step` takes it. The implicit steps' element-wise passes
+(:data:`COMPILED_LOOPS`: the conjugate gradients' and TR-BDF2's) are fused here too: over
+the whole deposited part memory bandwidth, not calls, is what they cost. Loaded by
+:func:`gcode_dem.stepping.explicit.load_compiled` (and ``implicit_loops``), only for parts of
 ``compiled_min_elements`` or more: numba's import and the load of the cached machine code
 cost a few tenths of a second (docs/performance.md).
 
