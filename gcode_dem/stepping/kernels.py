@@ -278,6 +278,52 @@ def _step_books(  # noqa: ANN001
         np.multiply(weight, gp, out=weighted[1])
 
 
+def _cg_direction(
+    p: np.ndarray, z: np.ndarray, beta: float, first: bool, coef: np.ndarray, q: np.ndarray
+) -> None:
+    """``p = beta p + z`` (``p = z`` the first time) and ``q = coef p``."""
+    if first:
+        p[:] = z
+    else:
+        p *= beta
+        p += z
+    np.multiply(coef, p, out=q)
+
+
+def _cg_update(
+    x: np.ndarray,
+    r: np.ndarray,
+    p: np.ndarray,
+    q: np.ndarray,
+    alpha: float,
+    inv: np.ndarray,
+    z: np.ndarray,
+) -> None:
+    """``x += alpha p``, ``r -= alpha q``, ``z = inv r`` (``q`` overwritten)."""
+    x += np.multiply(p, alpha, out=z)
+    r -= np.multiply(q, alpha, out=q)
+    np.multiply(inv, r, out=z)
+
+
+@dataclass(frozen=True)
+class ImplicitLoops:
+    """The element-wise passes of the implicit steps: :func:`jacobi_cg`'s ``direction(p, z,
+    beta, first, coef, q)`` and ``update(x, r, p, q, alpha, inv, z)``, and
+    :func:`trbdf2_step`'s ``first``, ``second`` and ``books``, as the functions above:
+    numpy's here, one compiled loop each in :mod:`gcode_dem.stepping.compiled` (the same
+    arithmetic in the same order, so the same results to the bit)."""
+
+    direction: Callable[..., None] = _cg_direction
+    update: Callable[..., None] = _cg_update
+    first: Callable[..., None] = _first_stage
+    second: Callable[..., None] = _second_stage
+    books: Callable[..., None] = _step_books
+
+
+NUMPY_LOOPS = ImplicitLoops()
+_NONE = np.zeros(0)  # (an absent source or guess, for the loops)
+
+
 @dataclass(frozen=True, eq=False)
 class ImplicitSystem:
     """``C dT/dt = (K - D) T + air T_amb + gp T_plate`` as the TR-BDF2 step sees it.
@@ -293,7 +339,7 @@ class ImplicitSystem:
     t_amb: float
     solve: Callable[[float, np.ndarray, np.ndarray | None], np.ndarray]
     weight: np.ndarray | None = None
-    loops: ImplicitLoops | None = None
+    loops: ImplicitLoops = NUMPY_LOOPS
 
 
 def trbdf2_step(
@@ -319,7 +365,7 @@ def trbdf2_step(
         the quadrature ``q0 (F0 + F_mid) + q1 F_end`` of the fluxes.
     """
     capacity, c_air, gp, t_amb = system.capacity, system.air, system.gp, system.t_amb
-    solve, weight, loops = system.solve, system.weight, system.loops or NUMPY_LOOPS
+    solve, weight, loops = system.solve, system.weight, system.loops
     g, wh = TRBDF2_GAMMA * h, TRBDF2_W * h
     tp0, tp_mid, tp1 = plate
     n = len(T)
@@ -396,52 +442,6 @@ def product_adder(A: sp.csr_array) -> Callable[[np.ndarray, np.ndarray], None]:
         kernel(rows, n_col, indptr[: rows + 1] if rows < n_row else indptr, indices, data, x, out)
 
     return add
-
-
-def _cg_direction(
-    p: np.ndarray, z: np.ndarray, beta: float, first: bool, coef: np.ndarray, q: np.ndarray
-) -> None:
-    """``p = beta p + z`` (``p = z`` the first time) and ``q = coef p``."""
-    if first:
-        p[:] = z
-    else:
-        p *= beta
-        p += z
-    np.multiply(coef, p, out=q)
-
-
-def _cg_update(
-    x: np.ndarray,
-    r: np.ndarray,
-    p: np.ndarray,
-    q: np.ndarray,
-    alpha: float,
-    inv: np.ndarray,
-    z: np.ndarray,
-) -> None:
-    """``x += alpha p``, ``r -= alpha q``, ``z = inv r`` (``q`` overwritten)."""
-    x += np.multiply(p, alpha, out=z)
-    r -= np.multiply(q, alpha, out=q)
-    np.multiply(inv, r, out=z)
-
-
-@dataclass(frozen=True)
-class ImplicitLoops:
-    """The element-wise passes of the implicit steps: :func:`jacobi_cg`'s ``direction(p, z,
-    beta, first, coef, q)`` and ``update(x, r, p, q, alpha, inv, z)``, and
-    :func:`trbdf2_step`'s ``first``, ``second`` and ``books``, as the functions above:
-    numpy's here, one compiled loop each in :mod:`gcode_dem.stepping.compiled` (the same
-    arithmetic in the same order, so the same results to the bit)."""
-
-    direction: Callable[..., None] = _cg_direction
-    update: Callable[..., None] = _cg_update
-    first: Callable[..., None] = _first_stage
-    second: Callable[..., None] = _second_stage
-    books: Callable[..., None] = _step_books
-
-
-NUMPY_LOOPS = ImplicitLoops()
-_NONE = np.zeros(0)  # (an absent source or guess, for the loops)
 
 
 def jacobi_cg(
@@ -549,7 +549,8 @@ def cached_solver(
     loops: ImplicitLoops = NUMPY_LOOPS,
 ) -> Callable[[np.ndarray], np.ndarray]:
     """The solver of ``(C/h + L/2) x = b``, factorised once for steps that recur
-    (``loops``: those of the conjugate gradients beyond DIRECT_SOLVE_LIMIT)."""
+    (``loops``: those of its conjugate gradients, beyond DIRECT_SOLVE_LIMIT or for steps
+    that do not recur)."""
     key = float(f"{h:.12g}")
     if key in cache:
         return cache[key]
