@@ -333,3 +333,30 @@ def test_jacobi_cg_leaves_no_power_in_its_residual():
         r = (b - A @ np.where(free, x, 0.0))[free]
         assert np.linalg.norm(r) > 1e-6 * np.linalg.norm(b)  # stopped early, truly
         assert abs(r.sum()) < 1e-12 * np.abs(b).sum()
+
+
+@pytest.mark.parametrize(
+    "changes",
+    [
+        {},
+        {"plate_temperature": 293.15},
+        {"ambient_temperature": 350.0},
+        {"plate_cooling_rate": 1e3},
+    ],
+)
+def test_plate_temperature_at_one_time_is_the_ramp_of_the_array_version(changes):
+    from gcode_dem.stepping.events import plate_temperature, plate_temperature_at
+
+    p = gd.Parameters(**changes)
+    print_end = 100.0
+    end = print_end + 2 * p.plate_cooling_duration()
+    times = np.concatenate([np.linspace(-5.0, end, 2001), [print_end]])
+    ramp = plate_temperature(times, print_end, p)
+    one = np.array([plate_temperature_at(float(t), print_end, p) for t in times])
+    assert np.array_equal(one, ramp)  # (the same arithmetic: to the bit)
+    gap = p.plate_temperature - p.ambient_temperature
+    want = p.plate_temperature - np.sign(gap) * np.minimum(
+        p.plate_cooling_rate * np.clip(times - print_end, 0.0, None), abs(gap)
+    )
+    assert one == pytest.approx(want, abs=1e-9)
+    assert one[-1] == p.plate_temperature and one[-2] == p.ambient_temperature

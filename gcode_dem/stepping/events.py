@@ -102,6 +102,19 @@ def plate_temperature(t: np.ndarray | float, print_end: float, params: Parameter
     return params.plate_temperature - math.copysign(1.0, gap) * change
 
 
+def plate_temperature_at(t: float, print_end: float, params: Parameters) -> float:
+    """:func:`plate_temperature` at one time, in Python floats (the same arithmetic, a
+    twentieth of the time: the multirate steps ask for it five times a macro step)."""
+    gap = params.plate_temperature - params.ambient_temperature
+    elapsed = t - print_end
+    if not elapsed > 0.0:
+        elapsed = 0.0
+    change, limit = params.plate_cooling_rate * elapsed, abs(gap)
+    if not (change != change or change < limit):  # (np.minimum: NaN wins)
+        change = limit
+    return params.plate_temperature - math.copysign(1.0, gap) * change
+
+
 def convection_at(convection: tuple[np.ndarray, np.ndarray], t: float) -> float:
     """The convection coefficient in force at ``t`` of a piecewise-constant schedule
     ``(times, coefficients)``, W/(m^2 K)."""

@@ -11,7 +11,7 @@ import numpy as np
 
 from ..network import Network
 from ..parameters import Parameters
-from .events import FrameSink, Schedule, hard_times, plate_temperature
+from .events import FrameSink, Schedule, hard_times, plate_temperature_at
 
 if TYPE_CHECKING:
     from ..records import ElementRecord
@@ -58,7 +58,7 @@ class Problem:
 
     def plate(self, t: float) -> float:
         """Plate temperature at ``t``, K."""
-        return float(plate_temperature(t, self.schedule.print_end, self.params))
+        return plate_temperature_at(float(t), self.schedule.print_end, self.params)
 
     @cached_property
     def hard_times(self) -> np.ndarray:
