@@ -280,3 +280,52 @@ def test_compiled_trbdf2_passes_are_numpys_to_the_bit(sources):
     for a, b in zip(*got, strict=True):
         assert np.array_equal(a, b)
     assert np.all(np.isfinite(got[1][1])) and got[1][2] != 0.0
+
+
+@pytest.mark.parametrize(
+    ("window", "rings"), [((30, 60, 75), 3), ((30, 30, 75), 2), ((0, 5, 9), 6), ((70, 80, 85), 1)]
+)
+def test_compiled_fast_set_build_is_numpys(window, rings):
+    """The fast set's elements and rows built in compiled code: numpy's arrays, and the
+    set is what its definition says (the window, and the older elements within ``rings``
+    contacts of the ringed ones, through older ones)."""
+    import scipy.sparse.csgraph as csgraph
+
+    from gcode_dem.stepping import multirate as mr
+
+    K = gd.build_model(gd.rectangle(4, 5, 6)).network.conductance_matrix()
+    n = K.shape[0]
+    first_recent, first_ringed, n_next = window
+    na0 = n_next - 3
+    in_set, local = np.zeros(n, bool), np.full(n, -1, np.int64)
+    index = mr.fast_set(K, first_recent, n_next, rings, in_set, first_ringed)
+    local[index] = np.arange(len(index))
+    rows = mr._Rows(K, index)
+    cl = local[rows.col]
+    inside, out = cl >= 0, (cl < 0) & (rows.col < na0)
+    indptr = np.concatenate([[0], np.cumsum(np.bincount(rows.row[inside], minlength=len(index)))])
+    want = (
+        index,
+        (indptr, cl[inside], rows.val[inside]),
+        (rows.row[out], rows.col[out], rows.val[out]),
+    )
+    local[:] = -1
+    got = compiled.fast_set_rows(
+        K, first_recent, first_ringed, n_next, rings, na0, in_set, local, np.empty(n, np.int64)
+    )
+    assert np.array_equal(got[0], want[0])
+    for a, b in zip(got[1] + got[2], want[1] + want[2], strict=True):
+        assert np.array_equal(a, b)
+    assert not in_set.any() and np.array_equal(local[got[0]], np.arange(len(got[0])))
+    # the definition: hops through older elements only
+    old = np.arange(n) < first_ringed
+    sub = K.tocsr()[old][:, old] if first_ringed else None
+    hops = np.full(n, np.inf)
+    ringed = np.arange(first_ringed, n_next)
+    first_hop = np.unique(K[ringed].indices)
+    first_hop = first_hop[first_hop < first_ringed]
+    if len(first_hop):
+        d = csgraph.shortest_path(sub, unweighted=True, indices=first_hop).min(axis=0)
+        hops[:first_ringed] = d + 1
+    expect = np.union1d(np.flatnonzero(hops <= rings), np.arange(first_recent, n_next))
+    assert np.array_equal(got[0], expect)

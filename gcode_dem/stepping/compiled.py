@@ -796,6 +796,92 @@ def deposit_events(st: Any, local: np.ndarray, times: np.ndarray, dep_time: np.n
     return (np.asarray(times, float), ev_lo, ev_hi, ev_ptr, ends[:q], diag_out[:q], air_out[:q])
 
 
+@numba.njit(**_NJIT)
+def _ring_elements(indptr, indices, first_ringed, n_next, rings, in_set, out):
+    """multirate.fast_set's rings: the elements older than ``first_ringed`` within
+    ``rings`` contacts of ``first_ringed .. n_next-1``, through older ones, into ``out``
+    (unsorted); returns how many. ``in_set`` is all False again on return."""
+    for i in range(first_ringed, n_next):
+        in_set[i] = True
+    count, lo, hi = 0, 0, 0
+    for ring in range(rings):
+        start = count
+        for f in range(n_next - first_ringed if ring == 0 else hi - lo):
+            g = first_ringed + f if ring == 0 else out[lo + f]
+            for p in range(indptr[g], indptr[g + 1]):
+                c = indices[p]
+                if c < first_ringed and not in_set[c]:
+                    in_set[c] = True
+                    out[count] = c
+                    count += 1
+        if count == start:
+            break
+        lo, hi = start, count
+    for i in range(first_ringed, n_next):
+        in_set[i] = False
+    for r in range(count):
+        in_set[out[r]] = False
+    return count
+
+
+@numba.njit(**_NJIT)
+def _set_rows(indptr, indices, data, index, local, na0):
+    """The fast set's rows of ``K``: among themselves as CSR (local columns) and to the
+    deposited elements outside (local row, global column, conductance), in ``K``'s order:
+    what multirate's _FastSet builds from ``_Rows``. ``local`` maps the set's elements to
+    their positions (-1 elsewhere)."""
+    m = len(index)
+    n_in, n_out = 0, 0
+    for r in range(m):
+        g = index[r]
+        for p in range(indptr[g], indptr[g + 1]):
+            c = indices[p]
+            if local[c] >= 0:
+                n_in += 1
+            elif c < na0:
+                n_out += 1
+    ptr = np.zeros(m + 1, np.int64)
+    cols, vals = np.empty(n_in, np.int64), np.empty(n_in)
+    out_row, out_col = np.empty(n_out, np.int64), np.empty(n_out, np.int64)
+    out_val = np.empty(n_out)
+    a, b = 0, 0
+    for r in range(m):
+        g = index[r]
+        for p in range(indptr[g], indptr[g + 1]):
+            c = indices[p]
+            if local[c] >= 0:
+                cols[a], vals[a] = local[c], data[p]
+                a += 1
+            elif c < na0:
+                out_row[b], out_col[b], out_val[b] = r, c, data[p]
+                b += 1
+        ptr[r + 1] = a
+    return (ptr, cols, vals), (out_row, out_col, out_val)
+
+
+def fast_set_rows(
+    K: sp.csr_array,
+    first_recent: int,
+    first_ringed: int,
+    n_next: int,
+    rings: int,
+    na0: int,
+    in_set: np.ndarray,
+    local: np.ndarray,
+    scratch: np.ndarray,
+) -> tuple:
+    """multirate's fast set (:func:`~gcode_dem.stepping.multirate.fast_set`, ``first_ringed``
+    at least ``first_recent``) and its rows (:func:`_set_rows`), compiled: ``(index,
+    (indptr, indices, data), (row, col, val))``, the same arrays as numpy's in the same
+    order. ``local`` is left mapping the set's elements to their positions; ``scratch``
+    is an int64 array as long as ``K``."""
+    k = _ring_elements(K.indptr, K.indices, first_ringed, n_next, rings, in_set, scratch)
+    ringed = np.sort(scratch[:k])
+    index = np.concatenate([ringed[ringed < first_recent], np.arange(first_recent, n_next)])
+    local[index] = np.arange(len(index))
+    return (index, *_set_rows(K.indptr, K.indices, K.data, index, local, na0))
+
+
 _NO_ENDS = (_I, np.zeros(1, np.int64), _I, _I, _F)
 _NO_C_ARR = (_F, _F, _B, _B, _B, _F, _F)
 _NO_ROWS = (np.zeros((6, 0)), _B, _I, _I, _I, _F)
@@ -931,6 +1017,7 @@ class CompiledHeun:
     fast set's pass of a macro step (Heun's)."""
 
     deposit_events = staticmethod(deposit_events)
+    fast_set_rows = staticmethod(fast_set_rows)
 
     def __init__(self, K: sp.csr_array, rk3: bool = False):
         self.rk3 = rk3

@@ -164,24 +164,31 @@ class _FastSet:
     def __init__(self, owner: _Multirate, first_recent: int, n_next: int, first_ringed: int):
         self.owner = o = owner
         na0 = o.st.na
-        self.index = index = fast_set(
-            o.K, first_recent, n_next, o.params.hot_rings, o.in_set, first_ringed
-        )
-        self.m = m = len(index)
-        o.local[index] = np.arange(m)
-        rows = _Rows(o.K, index)
-        col_local = o.local[rows.col]
-        inside = col_local >= 0
-        counts = np.bincount(rows.row[inside], minlength=m)
-        k_ff = sp.csr_array(
-            (rows.val[inside], col_local[inside], np.concatenate([[0], np.cumsum(counts)])),
-            shape=(m, m),
-        )
+        rings = o.params.hot_rings
+        if o.compiled is not None:  # (the same arrays, compiled)
+            first_ringed = max(first_ringed, first_recent)
+            self.index, k_ff_csr, across = o.compiled.fast_set_rows(
+                o.K, first_recent, first_ringed, n_next, rings, na0, o.in_set, o.local, o.scratch
+            )
+            self.m = m = len(self.index)
+        else:
+            self.index = index = fast_set(o.K, first_recent, n_next, rings, o.in_set, first_ringed)
+            self.m = m = len(index)
+            o.local[index] = np.arange(m)
+            rows = _Rows(o.K, index)
+            col_local = o.local[rows.col]
+            inside = col_local >= 0
+            indptr = np.concatenate([[0], np.cumsum(np.bincount(rows.row[inside], minlength=m))])
+            k_ff_csr = (indptr, col_local[inside], rows.val[inside])
+            out = ~inside & (rows.col < na0)  # contacts to the slow set, all formed by t0
+            across = (rows.row[out], rows.col[out], rows.val[out])
+        indptr, indices, data = k_ff_csr
+        k_ff = sp.csr_array((data, indices, indptr), shape=(m, m))
         self.add_ff = product_adder(k_ff)
         self.heun = heun_steps if o.compiled is None else o.compiled(k_ff)
         self.fast_pass = getattr(self.heun, "fast_pass", None)
-        across = ~inside & (rows.col < na0)  # contacts to the slow set, all formed by t0
-        self.fs_row, self.fs_col, self.fs_val = rows.row[across], rows.col[across], rows.val[across]
+        self.fs_row, self.fs_col, self.fs_val = across
+        index = self.index
         self.n_old = int(np.searchsorted(index, na0))  # already deposited
         self.start = {
             "T": o.st.T[index],
@@ -337,6 +344,7 @@ class _Multirate:
         big = n >= self.params.compiled_min_elements
         self.compiled = load_compiled(self.record) if big else None
         self.loops = implicit_loops(self.compiled is not None)
+        self.scratch = np.empty(n if self.compiled is not None else 0, np.int64)
 
     # ------------------------------------------------------------------ state
     def plate(self, t: float) -> float:
