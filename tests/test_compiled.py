@@ -298,21 +298,10 @@ def test_compiled_fast_set_build_is_numpys(window, rings):
     first_recent, first_ringed, n_next = window
     na0 = n_next - 3
     in_set, local = np.zeros(n, bool), np.full(n, -1, np.int64)
-    index = mr.fast_set(K, first_recent, n_next, rings, in_set, first_ringed)
-    local[index] = np.arange(len(index))
-    rows = mr._Rows(K, index)
-    cl = local[rows.col]
-    inside, out = cl >= 0, (cl < 0) & (rows.col < na0)
-    indptr = np.concatenate([[0], np.cumsum(np.bincount(rows.row[inside], minlength=len(index)))])
-    want = (
-        index,
-        (indptr, cl[inside], rows.val[inside]),
-        (rows.row[out], rows.col[out], rows.val[out]),
-    )
+    args = (K, first_recent, first_ringed, n_next, rings, na0, in_set, local)
+    want = mr.fast_set_rows(*args)
     local[:] = -1
-    got = compiled.fast_set_rows(
-        K, first_recent, first_ringed, n_next, rings, na0, in_set, local, np.empty(n, np.int64)
-    )
+    got = compiled.fast_set_rows(*args, np.empty(n, np.int64))
     assert np.array_equal(got[0], want[0])
     for a, b in zip(got[1] + got[2], want[1] + want[2], strict=True):
         assert np.array_equal(a, b)

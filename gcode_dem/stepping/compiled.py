@@ -826,10 +826,8 @@ def _ring_elements(indptr, indices, first_ringed, n_next, rings, in_set, out):
 
 @numba.njit(**_NJIT)
 def _set_rows(indptr, indices, data, index, local, na0):
-    """The fast set's rows of ``K``: among themselves as CSR (local columns) and to the
-    deposited elements outside (local row, global column, conductance), in ``K``'s order:
-    what multirate's _FastSet builds from ``_Rows``. ``local`` maps the set's elements to
-    their positions (-1 elsewhere)."""
+    """The fast set's rows of ``K`` as :func:`~gcode_dem.stepping.multirate.fast_set_rows`
+    returns them; ``local`` maps the set's elements to their positions (-1 elsewhere)."""
     m = len(index)
     n_in, n_out = 0, 0
     for r in range(m):
@@ -870,11 +868,9 @@ def fast_set_rows(
     local: np.ndarray,
     scratch: np.ndarray,
 ) -> tuple:
-    """multirate's fast set (:func:`~gcode_dem.stepping.multirate.fast_set`, ``first_ringed``
-    at least ``first_recent``) and its rows (:func:`_set_rows`), compiled: ``(index,
-    (indptr, indices, data), (row, col, val))``, the same arrays as numpy's in the same
-    order. ``local`` is left mapping the set's elements to their positions; ``scratch``
-    is an int64 array as long as ``K``."""
+    """:func:`~gcode_dem.stepping.multirate.fast_set_rows` compiled (``first_ringed`` at
+    least ``first_recent``): the same arrays in the same order. ``scratch`` is an int64
+    array as long as ``K``."""
     k = _ring_elements(K.indptr, K.indices, first_ringed, n_next, rings, in_set, scratch)
     ringed = np.sort(scratch[:k])
     index = np.concatenate([ringed[ringed < first_recent], np.arange(first_recent, n_next)])

@@ -127,6 +127,38 @@ def fast_set(
     return unique_sorted(np.concatenate([np.arange(first_recent, first_ringed), ringed]))
 
 
+def fast_set_rows(
+    K: sp.csr_array,
+    first_recent: int,
+    first_ringed: int,
+    n_next: int,
+    rings: int,
+    na0: int,
+    in_set: np.ndarray,
+    local: np.ndarray,
+    scratch: np.ndarray | None = None,
+) -> tuple:
+    """:func:`fast_set` and its rows of ``K``: ``(index, (indptr, indices, data), (row, col,
+    val))``, the set's contacts among themselves as CSR (local columns) and to the first
+    ``na0`` elements outside it (local row, global column, conductance), in ``K``'s order.
+    ``local`` is left mapping the set's elements to their positions (-1 elsewhere).
+    (:func:`gcode_dem.stepping.compiled.fast_set_rows` is the same, compiled; it takes
+    ``scratch``.)"""
+    index = fast_set(K, first_recent, n_next, rings, in_set, first_ringed)
+    m = len(index)
+    local[index] = np.arange(m)
+    rows = _Rows(K, index)
+    col_local = local[rows.col]
+    inside = col_local >= 0
+    indptr = np.concatenate([[0], np.cumsum(np.bincount(rows.row[inside], minlength=m))])
+    out = ~inside & (rows.col < na0)
+    return (
+        index,
+        (indptr, col_local[inside], rows.val[inside]),
+        (rows.row[out], rows.col[out], rows.val[out]),
+    )
+
+
 def quadratic_through(
     x0: np.ndarray, x_mid: np.ndarray, x_end: np.ndarray, h: float
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -164,29 +196,24 @@ class _FastSet:
     def __init__(self, owner: _Multirate, first_recent: int, n_next: int, first_ringed: int):
         self.owner = o = owner
         na0 = o.st.na
-        rings = o.params.hot_rings
-        if o.compiled is not None:  # (the same arrays, compiled)
-            first_ringed = max(first_ringed, first_recent)
-            self.index, k_ff_csr, across = o.compiled.fast_set_rows(
-                o.K, first_recent, first_ringed, n_next, rings, na0, o.in_set, o.local, o.scratch
-            )
-            self.m = m = len(self.index)
-        else:
-            self.index = index = fast_set(o.K, first_recent, n_next, rings, o.in_set, first_ringed)
-            self.m = m = len(index)
-            o.local[index] = np.arange(m)
-            rows = _Rows(o.K, index)
-            col_local = o.local[rows.col]
-            inside = col_local >= 0
-            indptr = np.concatenate([[0], np.cumsum(np.bincount(rows.row[inside], minlength=m))])
-            k_ff_csr = (indptr, col_local[inside], rows.val[inside])
-            out = ~inside & (rows.col < na0)  # contacts to the slow set, all formed by t0
-            across = (rows.row[out], rows.col[out], rows.val[out])
-        indptr, indices, data = k_ff_csr
+        build = fast_set_rows if o.compiled is None else o.compiled.fast_set_rows
+        self.index, (indptr, indices, data), across = build(
+            o.K,
+            first_recent,
+            max(first_ringed, first_recent),
+            n_next,
+            o.params.hot_rings,
+            na0,
+            o.in_set,
+            o.local,
+            o.scratch,
+        )
+        self.m = m = len(self.index)
         k_ff = sp.csr_array((data, indices, indptr), shape=(m, m))
         self.add_ff = product_adder(k_ff)
         self.heun = heun_steps if o.compiled is None else o.compiled(k_ff)
         self.fast_pass = getattr(self.heun, "fast_pass", None)
+        # (the contacts to the slow set: all formed by t0)
         self.fs_row, self.fs_col, self.fs_val = across
         index = self.index
         self.n_old = int(np.searchsorted(index, na0))  # already deposited
