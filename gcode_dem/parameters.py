@@ -294,8 +294,9 @@ class Parameters:
     """Longest implicit step after the print, s (frames in between are interpolated)."""
     time_step: float | None = param(None, "s", up_to(TIMES, optional=True))
     """Largest explicit step, s. ``None``: for ``euler`` the deposition interval (spacing /
-    speed), at most a fifth of the stability limit; a fourth (``rk3+trbdf2``), a tenth
-    (``heun+trbdf2``, ``multirate``) or a fortieth (``euler+trbdf2``) of it."""
+    speed), at most a fifth of the stability limit; a fourth (``rk3+trbdf2``), a fifth
+    (``multirate``'s fast set), a tenth (``heun+trbdf2``) or a fortieth (``euler+trbdf2``)
+    of it."""
     output_interval_printing: float | None = param(None, "s", up_to(TIMES, optional=True))
     """Spacing of saved frames while printing, s. ``None``: 0.1 s, widened for big parts
     (see ``output_max_values``)."""

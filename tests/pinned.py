@@ -15,7 +15,9 @@ slow set's conjugate gradients went to 1e-7: the multirate cases' elements up to
 their bond times up to 0.3 ms; and when the default below 20,000 elements went from
 ``heun+trbdf2`` to ``rk3+trbdf2``, third-order steps at a fifth of the stability limit:
 the default cases closer to the fine references, Heun's cases added as they were; and when
-they went to a fourth, no longer capped at the median deposition interval)."""
+they went to a fourth, no longer capped at the median deposition interval; and when
+``multirate``'s fast set went to Heun's steps at a fifth of the limit: its cases by up to
+0.13 K, and the cases with solves, this machine's BLAS, by up to 2e-8 K)."""
 
 from __future__ import annotations
 

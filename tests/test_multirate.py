@@ -142,7 +142,7 @@ def test_results_say_which_steps_multirate_took():
     limit = ds.attrs["stability_limit"]
     assert ds.attrs["multirate_step_used"] == pytest.approx(min(0.25, 6 * limit))
     assert ds.attrs["hot_window_used"] == pytest.approx(min(4.0, 100 * limit))
-    assert ds.attrs["time_step_used"] == pytest.approx(limit / 10)
+    assert ds.attrs["time_step_used"] == pytest.approx(limit / 5)
     # a radiating part is stepped by heun+trbdf2 (multirate is linear only), and says so
     radiating = gd.simulate(gd.rectangle(2, 3, 4), dataclasses.replace(params, radiation=True))
     assert radiating.attrs["method"] == "heun+trbdf2"

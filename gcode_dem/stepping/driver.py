@@ -57,13 +57,14 @@ class Method:
 #: the same with third-order Runge-Kutta steps (a fourth: closer to the fine run than
 #: Heun's at a tenth, three flux evaluations a step against Heun's two; Heun's with
 #: property tables or radiation). "multirate": Heun's steps for the newest elements,
-#: TR-BDF2 for the rest (docs/performance.md).
+#: TR-BDF2 for the rest (a fifth: its error is the fast-slow coupling's, the same at a
+#: tenth, docs/performance.md).
 METHODS: dict[str, Method] = {
     "euler": Method(Explicit("euler", implicit_cooldown=False), 5.0),
     "euler+trbdf2": Method(Explicit("euler", implicit_cooldown=True), 40.0),
     "heun+trbdf2": Method(Explicit("heun", implicit_cooldown=True), 10.0),
     "rk3+trbdf2": Method(Explicit("rk3", implicit_cooldown=True), 4.0, "heun+trbdf2"),
-    "multirate": Method(Multirate(), 10.0, with_radiation="heun+trbdf2"),
+    "multirate": Method(Multirate(), 5.0, with_radiation="heun+trbdf2"),
 }
 #: With a property table the Euler methods step at most this fraction of the limit.
 ENTHALPY_STABILITY_FRACTION = 40.0
