@@ -172,7 +172,8 @@ class ElementRecord:
         sub.kernels = self.kernels
         for name in self._ARRAYS:
             setattr(sub, name, getattr(self, name)[index])
-        sub.contacts = None if self.contacts is None else self.contacts.take(index, len(index))
+        contacts = self.contacts
+        sub.contacts = None if contacts is None else contacts.take(index, len(index), self.kernels)
         return sub
 
     def put(self, index: np.ndarray, sub: ElementRecord) -> None:
@@ -180,7 +181,7 @@ class ElementRecord:
         for name in self._ARRAYS:
             getattr(self, name)[index] = getattr(sub, name)
         if self.contacts is not None and sub.contacts is not None:
-            self.contacts.put(sub.contacts)
+            self.contacts.put(sub.contacts, self.kernels)
 
     def activate(self, new: slice, temperature: np.ndarray, time: float = math.nan) -> None:
         """Elements ``new`` were deposited at ``time`` (their contacts form then)."""
@@ -461,11 +462,19 @@ class ContactRecord:
         n = int(max(self.first.max(initial=-1), self.second.max(initial=-1)) + 1)
         self._setup(max(n, n_elements or 0), m)
 
-    def _setup(self, n: int, m: int, state: bool = True) -> None:
-        """Indexes of ``n`` elements' ``m`` contacts; with ``state``, their state as new
-        (:meth:`take` sets it itself)."""
-        pair_elements = np.stack([self.first, self.second], axis=1)
-        pair_weights = np.stack([self.weight, 1.0 - self.weight], axis=1)
+    def _setup(self, n: int, m: int, state: bool = True, index: tuple | None = None) -> None:
+        """Indexes of ``n`` elements' ``m`` contacts (or ``index``, the same computed by
+        compiled code); with ``state``, their state as new (:meth:`take` sets it itself)."""
+        if index is None:
+            pair_elements = np.stack([self.first, self.second], axis=1)
+            pair_weights = np.stack([self.weight, 1.0 - self.weight], axis=1)
+            # contacts by their later element (formation) and by either element (reheats)
+            self._by_second, self._second_ptr = grouped(self.second, n)
+            order, self._element_ptr = grouped(np.concatenate([self.first, self.second]), n)
+            self._of_element = np.where(order < m, order, order - m)
+        else:
+            pair_elements, pair_weights, self._by_second, self._second_ptr = index[:4]
+            self._of_element, self._element_ptr = index[4:]
         if state:
             self.formed_time = np.full(m, np.nan)
             self.cover_temperature = np.full(m, np.nan)
@@ -480,10 +489,6 @@ class ContactRecord:
             self._tif = np.full(m, np.nan)
             self._followed = np.zeros(m, bool)
             self._hot_elements = np.zeros(n, bool)
-        # contacts by their later element (formation) and by either element (reheats)
-        self._by_second, self._second_ptr = grouped(self.second, n)
-        order, self._element_ptr = grouped(np.concatenate([self.first, self.second]), n)
-        self._of_element = np.where(order < m, order, order - m)
         self._rows = FollowedRows(self._STATE, pair_elements, pair_weights)
         self._local: np.ndarray | None = None  # take's scratch (element -> position)
         self._h0 = 0  # rows from _h0 on may still be healing
@@ -681,39 +686,64 @@ class ContactRecord:
             self.ever_above[ids[~down]] = True
 
     # ------------------------------------------------------------------ subsets
-    def take(self, elements: np.ndarray, n_local: int) -> ContactRecord:
+    def take(self, elements: np.ndarray, n_local: int, kernels: Any = None) -> ContactRecord:
         """A record of the contacts between ``elements`` alone, their ends renumbered as
         positions in ``elements`` (sorted); see :meth:`put`. The followed rows stay as
-        they are (no rebuild follows)."""
+        they are (no rebuild follows). ``kernels.take_contacts``, if any, computes the
+        arrays of :meth:`_take_arrays` (compiled)."""
         if self._local is None:  # (built once, on the record that is taken from)
             self._local = np.full(len(self._element_ptr), -1, np.int64)
             self._by_first, self._first_ptr = grouped(self.first, len(self._element_ptr) - 1)
+        arrays = getattr(kernels, "take_contacts", None) or ContactRecord._take_arrays
+        cand, ends, index, state, kept = arrays(self, elements)
+        sub = ContactRecord.__new__(ContactRecord)
+        sub.first, sub.second, sub.weight = ends
+        sub.threshold, sub.rate = self.threshold, self.rate
+        sub._setup(n_local, len(cand), state=False, index=index)
+        for name, values in (state | kept).items():
+            setattr(sub, name, values)
+        sub._hot_elements = self._hot_elements[elements]
+        sub._ids = cand
+        sub._elements = elements
+        return sub
+
+    def _take_arrays(self, elements: np.ndarray) -> tuple:
+        """:meth:`take`'s contacts ``cand`` among ``elements``, ``(first, second, weight)``
+        of them in the sub-record, its indexes (None: :meth:`_setup` computes them) and
+        their state and kept arrays by name."""
         local = self._local
+        assert local is not None
         local[elements] = np.arange(len(elements))
         # each contact once: by its first element, then kept if the second is taken too
         cand = self._by_first[segment_positions(self._first_ptr, elements)[0]]
         cand = np.sort(cand[local[self.second[cand]] >= 0])
-        sub = ContactRecord.__new__(ContactRecord)
-        sub.first, sub.second = local[self.first[cand]], local[self.second[cand]]
-        sub.weight, sub.threshold, sub.rate = self.weight[cand], self.threshold, self.rate
-        sub._setup(n_local, len(cand), state=False)
-        for name, values in self._rows.read(cand, self).items():
-            setattr(sub, name, values)
-        for name in _KEPT:
-            setattr(sub, name, getattr(self, name)[cand])
-        sub._hot_elements = self._hot_elements[elements]
-        sub._ids = cand
-        sub._elements = elements
+        ends = (local[self.first[cand]], local[self.second[cand]], self.weight[cand])
         local[elements] = -1
-        return sub
+        kept = {name: getattr(self, name)[cand] for name in _KEPT}
+        return cand, ends, None, self._rows.read(cand, self), kept
 
-    def put(self, sub: ContactRecord) -> None:
+    def put(self, sub: ContactRecord, kernels: Any = None) -> None:
         """Write back what ``sub = self.take(...)`` went through: into the full arrays, and
         into the followed rows for the contacts that have one; contacts the sub-record
-        follows and the rows do not join them."""
+        follows and the rows do not join them. ``kernels.put_contacts``, if any, does
+        :meth:`_put_arrays` (compiled)."""
         sub._flush()
-        ids = sub._ids
-        rows = self._rows
+        ids, rows = sub._ids, self._rows
+        have = (getattr(kernels, "put_contacts", None) or ContactRecord._put_arrays)(self, sub)
+        self._hot_elements[sub._elements] = sub._hot_elements
+        self._puts += 1
+        if rows.k is None or self._dirty or self._puts % PRUNE_EVERY_PUTS == 0:
+            self._dirty = True  # (and finished contacts leave at the rebuild)
+            return
+        join = ~have & sub._followed
+        if join.any():
+            rows.append(ids[join], {name: getattr(sub, name)[join] for name in self._STATE})
+
+    def _put_arrays(self, sub: ContactRecord) -> np.ndarray:
+        """:meth:`put`'s writes of ``sub`` (flushed): its state and kept arrays into the
+        full arrays and its state into the rows of the contacts that have one; returns
+        which had."""
+        ids, rows = sub._ids, self._rows
         if rows.k is not None:
             # a contact the sub-record left (cold at both ends) keeps what it went through
             # there, but its interface temperature (and rate) of the last step are the
@@ -726,16 +756,7 @@ class ContactRecord:
             sub._followed[left] = True
         for name in (*self._STATE, *_KEPT):
             getattr(self, name)[ids] = getattr(sub, name)
-        self._hot_elements[sub._elements] = sub._hot_elements
-        state = {name: getattr(sub, name) for name in self._STATE}
-        have = rows.write(ids, state)
-        self._puts += 1
-        if rows.k is None or self._dirty or self._puts % PRUNE_EVERY_PUTS == 0:
-            self._dirty = True  # (and finished contacts leave at the rebuild)
-            return
-        join = ~have & sub._followed
-        if join.any():
-            rows.append(ids[join], {name: v[join] for name, v in state.items()})
+        return rows.write(ids, {name: getattr(sub, name) for name in self._STATE})
 
     # ------------------------------------------------------------------ results
     def results(self) -> dict[str, np.ndarray]:

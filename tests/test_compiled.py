@@ -318,3 +318,58 @@ def test_compiled_fast_set_build_is_numpys(window, rings):
         hops[:first_ringed] = d + 1
     expect = np.union1d(np.flatnonzero(hops <= rings), np.arange(first_recent, n_next))
     assert np.array_equal(got[0], expect)
+
+
+def _arrays(record: ContactRecord) -> dict:
+    """A contact record's arrays and its followed rows' (the rows in use only)."""
+    scratch = ("_local", "_by_first", "_first_ptr")  # (take's, not carried by a copy)
+    out = {k: v for k, v in vars(record).items() if isinstance(v, np.ndarray)}
+    out = {k: v for k, v in out.items() if k not in scratch}
+    rows = record._rows
+    out["k"] = np.array(-1 if rows.k is None else rows.k)
+    k = rows.k or 0
+    out |= {f"rows.{name}": v[:k] for name, v in rows.arr.items()}
+    out |= {"rows.row_of": rows.row_of, "rows.p": rows._p_indices[: 2 * k]}
+    return out
+
+
+def _assert_bitwise(a: dict, b: dict) -> None:
+    assert a.keys() == b.keys()
+    for name in a:
+        assert a[name].dtype == b[name].dtype, name
+        assert np.array_equal(a[name], b[name], equal_nan=a[name].dtype.kind == "f"), name
+
+
+def test_compiled_take_and_put_are_numpys_to_the_bit(monkeypatch):
+    """At every macro step of a run whose later layers reheat earlier ones (contacts coming
+    back, rows rebuilt and appended to): the sub-record the compiled take makes and what
+    the compiled put leaves in the record are numpy's, array by array."""
+    take, put = ContactRecord.take, ContactRecord.put
+    seen = {"take": 0, "put": 0, "rows": 0, "left": 0}
+
+    def checked_take(self, elements, n_local, kernels=None):  # noqa: ANN001, ANN202
+        sub = take(self, elements, n_local, kernels)
+        if kernels is not None:
+            _assert_bitwise(_arrays(sub), _arrays(take(self, elements, n_local)))
+            seen["take"] += 1
+        return sub
+
+    def checked_put(self, sub, kernels=None):  # noqa: ANN001, ANN202
+        if kernels is not None:
+            sub._flush()  # (what put does first; then: contacts the sub-record left)
+            rows = self._rows
+            left = (rows.row_of[sub._ids] >= 0) & ~sub._followed
+            seen["left"] += rows.k is not None and bool(left.any())
+            mine, theirs = copy.deepcopy((self, sub))
+            put(mine, theirs)
+            put(self, sub, kernels)
+            _assert_bitwise(_arrays(self), _arrays(mine))
+            seen["put"] += 1
+            seen["rows"] += self._rows.k is not None
+        else:
+            put(self, sub)
+
+    monkeypatch.setattr(ContactRecord, "take", checked_take)
+    monkeypatch.setattr(ContactRecord, "put", checked_put)
+    gd.simulate(gd.rectangle(6, 10, 12), gd.Parameters(method="multirate", compiled_min_elements=0))
+    assert seen["take"] == seen["put"] > 30 and seen["rows"] > 20 and seen["left"] > 0, seen

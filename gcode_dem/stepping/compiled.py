@@ -33,7 +33,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..bonds import HealingRate
-from ..records import PRUNE_EVERY, ContactRecord, ElementRecord
+from ..records import _FRESH, _KEPT, PRUNE_EVERY, ContactRecord, ElementRecord
 from .events import EVENT_RESOLUTION
 from .kernels import (
     RECORD_STRIDE,
@@ -883,6 +883,178 @@ _NO_C_ARR = (_F, _F, _B, _B, _B, _F, _F)
 _NO_ROWS = (np.zeros((6, 0)), _B, _I, _I, _I, _F)
 
 
+@numba.njit(**_NJIT)
+def _grouped(keys, n):
+    """network.grouped by a counting sort: the same stable order and starts."""
+    ptr = np.zeros(n + 1, np.int64)
+    for key in keys:
+        ptr[key + 1] += 1
+    for i in range(n):
+        ptr[i + 1] += ptr[i]
+    fill = ptr[:-1].copy()
+    order = np.empty(len(keys), np.int64)
+    for i in range(len(keys)):
+        order[fill[keys[i]]] = i
+        fill[keys[i]] += 1
+    return order, ptr
+
+
+@numba.njit(**_NJIT)
+def _take_index(by_first, first_ptr, first, second, weight, elements, local):
+    """ContactRecord.take's contacts among ``elements`` (sorted ids), their ends as positions
+    in ``elements`` and the sub-record's indexes (ContactRecord._setup's); ``local`` is -1
+    everywhere and left so."""
+    n = len(elements)
+    for i in range(n):
+        local[elements[i]] = i
+    m = 0
+    for i in range(n):
+        e = elements[i]
+        for q in range(first_ptr[e], first_ptr[e + 1]):
+            m += local[second[by_first[q]]] >= 0
+    cand = np.empty(m, np.int64)
+    j, ordered = 0, True
+    for i in range(n):
+        e = elements[i]
+        for q in range(first_ptr[e], first_ptr[e + 1]):
+            c = by_first[q]
+            if local[second[c]] >= 0:
+                ordered &= j == 0 or c > cand[j - 1]
+                cand[j] = c
+                j += 1
+    if not ordered:  # (contacts come sorted by their first element: then they are)
+        cand.sort()
+    ends, both = np.empty((m, 2), np.int64), np.empty(2 * m, np.int64)
+    w, pair_w = np.empty(m), np.empty((m, 2))
+    for j in range(m):
+        c = cand[j]
+        a, b = local[first[c]], local[second[c]]
+        ends[j, 0], ends[j, 1], both[j], both[m + j] = a, b, a, b
+        w[j] = weight[c]
+        pair_w[j, 0], pair_w[j, 1] = w[j], 1.0 - w[j]
+    by_second, second_ptr = _grouped(both[m:], n)
+    order, element_ptr = _grouped(both, n)
+    for i in range(2 * m):
+        if order[i] >= m:
+            order[i] -= m
+    for i in range(n):
+        local[elements[i]] = -1
+    index = (ends, pair_w, by_second, second_ptr, order, element_ptr)
+    return cand, both[:m], both[m:], w, index
+
+
+@numba.njit(**_NJIT)
+def _take_state(cand, row_of, k, block, rows_above, floats, above, kept_f, kept_b):
+    """The state of contacts ``cand``: the followed rows' where they have one (rows ``0 ..
+    k-1``), else the full arrays' (FollowedRows.read), and their kept arrays."""
+    m = len(cand)
+    out_f, out_above = np.empty((len(floats), m)), np.empty(m, np.bool_)
+    out_kf, out_kb = np.empty((len(kept_f), m)), np.empty((len(kept_b), m), np.bool_)
+    for j in range(m):
+        c = cand[j]
+        r = row_of[c] if k > 0 else -1
+        if r >= 0:
+            for f in range(len(floats)):
+                out_f[f, j] = block[f, r]
+            out_above[j] = rows_above[r]
+        else:
+            for f in range(len(floats)):
+                out_f[f, j] = floats[f][c]
+            out_above[j] = above[c]
+        for f in range(len(kept_f)):
+            out_kf[f, j] = kept_f[f][c]
+        for f in range(len(kept_b)):
+            out_kb[f, j] = kept_b[f][c]
+    return out_f, out_above, out_kf, out_kb
+
+
+def take_contacts(record: ContactRecord, elements: np.ndarray) -> tuple:
+    """:meth:`ContactRecord.take`'s arrays, compiled: ``(cand, (first, second, weight),
+    index, state, kept)`` (``state`` and ``kept`` dicts by name, ``index`` what
+    ``ContactRecord._setup`` takes)."""
+    cand, first, second, weight, index = _take_index(
+        record._by_first, record._first_ptr, record.first, record.second, record.weight,
+        elements, record._local,
+    )  # fmt: skip
+    rows = record._rows
+    k = rows.k or 0
+    block, rows_above = (rows.block, rows.arr["_above"]) if k else (_NO_ROWS[0], _B)
+    floats = tuple(getattr(record, name) for name in _FLOATS)
+    kept_f, kept_b = _KEPT_FLOATS, _KEPT_BOOLS
+    out_f, out_above, out_kf, out_kb = _take_state(
+        cand, rows.row_of, k, block, rows_above, floats, record._above,
+        tuple(getattr(record, name) for name in kept_f),
+        tuple(getattr(record, name) for name in kept_b),
+    )  # fmt: skip
+    state = dict(zip(_FLOATS, out_f, strict=True))
+    state["_above"] = out_above
+    kept = dict(zip(kept_f, out_kf, strict=True)) | dict(zip(kept_b, out_kb, strict=True))
+    return cand, (first, second, weight), index, state, kept
+
+
+@numba.njit(**_NJIT)
+def _put_state(ids, row_of, k, block, rows_above, sub, full, fresh):
+    """ContactRecord.put's writes, in its order: a contact the sub-record stopped following
+    that has a row takes the row's ``fresh`` fields (and stays followed); then every
+    contact's state and kept arrays go into the full arrays and, where it has a row, its
+    state into the row. Returns which had one. ``sub`` and ``full``: (floats, above,
+    kept floats, kept bools), the floats in the rows' order."""
+    s_f, s_above, s_kf, s_kb = sub
+    f_f, f_above, f_kf, f_kb = full
+    followed = s_kb[len(s_kb) - 1]
+    have = np.zeros(len(ids), np.bool_)
+    for j in range(len(ids)):
+        c = ids[j]
+        r = row_of[c] if k > 0 else -1
+        if r >= 0 and not followed[j]:
+            for f in fresh:
+                s_f[f][j] = block[f, r]
+            followed[j] = True
+        for f in range(len(s_f)):
+            f_f[f][c] = s_f[f][j]
+        f_above[c] = s_above[j]
+        for f in range(len(s_kf)):
+            f_kf[f][c] = s_kf[f][j]
+        for f in range(len(s_kb)):
+            f_kb[f][c] = s_kb[f][j]
+        if r >= 0:
+            for f in range(len(s_f)):
+                block[f, r] = s_f[f][j]
+            rows_above[r] = s_above[j]
+            have[j] = True
+    return have
+
+
+def _state_arrays(record: ContactRecord) -> tuple:
+    """A record's state and kept arrays as :func:`_put_state` takes them."""
+    return (
+        tuple(getattr(record, name) for name in _FLOATS),
+        record._above,
+        tuple(getattr(record, name) for name in _KEPT_FLOATS),
+        tuple(getattr(record, name) for name in _KEPT_BOOLS),
+    )
+
+
+def put_contacts(record: ContactRecord, sub: ContactRecord) -> np.ndarray:
+    """:meth:`ContactRecord.put`'s writes of ``sub`` (flushed) into ``record``, compiled;
+    returns which of its contacts have a followed row."""
+    rows = record._rows
+    k = rows.k or 0
+    block, rows_above = (rows.block, rows.arr["_above"]) if k else (_NO_ROWS[0], _B)
+    return _put_state(
+        sub._ids, rows.row_of, k, block, rows_above, _state_arrays(sub), _state_arrays(record),
+        _FRESH_ROWS,
+    )  # fmt: skip
+
+
+#: ContactRecord's kept arrays (records._KEPT) by kind, as _take_state takes them.
+_KEPT_FLOATS = ("formed_time", "cover_temperature", "last_below")
+_KEPT_BOOLS = ("ever_above", "_followed")
+assert _KEPT_FLOATS + _KEPT_BOOLS == _KEPT and _KEPT_BOOLS[-1] == "_followed"
+#: records._FRESH as rows of the followed rows' float block.
+_FRESH_ROWS = np.array([_FLOATS.index(name) for name in _FRESH], np.int64)
+
+
 def _activation_args(record: ElementRecord | None, state: np.ndarray) -> tuple:
     """A record's activation as :func:`_activate_event` takes it, its flags and counts in
     ``state``."""
@@ -1136,4 +1308,9 @@ class CompiledHeun:
 
 
 #: What a record calls instead of its own step and activate (ElementRecord.kernels).
-RECORD_KERNELS = SimpleNamespace(step=record_step, activate=record_activate)
+RECORD_KERNELS = SimpleNamespace(
+    step=record_step,
+    activate=record_activate,
+    take_contacts=take_contacts,
+    put_contacts=put_contacts,
+)
