@@ -345,8 +345,11 @@ class FollowedRows:
             self.arr[name][rows[have]] = state[name][have]
         return have
 
-    def reset(self, ids: np.ndarray, state: dict[str, np.ndarray] | object) -> None:
-        """Rows for contacts ``ids`` alone, with ``state`` (as :meth:`_put_rows` takes it)."""
+    def reset(
+        self, ids: np.ndarray, state: dict[str, np.ndarray] | object, put_rows: Any = None
+    ) -> None:
+        """Rows for contacts ``ids`` alone, with ``state`` (as :meth:`_put_rows` takes it;
+        ``put_rows``: the same, compiled)."""
         if self.k is not None:
             self.row_of[self.arr["idx"][: self.k]] = -1
         need = max(2 * len(ids), 1024)
@@ -356,7 +359,7 @@ class FollowedRows:
         if not (self.arr and need // 2 <= self.capacity <= 4 * need):
             self.arr = {}
             self._allocate(need)
-        self._put_rows(0, ids, state)
+        (put_rows or FollowedRows._put_rows)(self, 0, ids, state)
         self.k = len(ids)
 
     def append(self, ids: np.ndarray, state: dict[str, np.ndarray]) -> None:
@@ -490,6 +493,7 @@ class ContactRecord:
             self._followed = np.zeros(m, bool)
             self._hot_elements = np.zeros(n, bool)
         self._rows = FollowedRows(self._STATE, pair_elements, pair_weights)
+        self.kernels: Any = None  # (ElementRecord.kernels: what rebuilds the rows compiled)
         self._local: np.ndarray | None = None  # take's scratch (element -> position)
         self._h0 = 0  # rows from _h0 on may still be healing
         self._dirty = True
@@ -502,6 +506,7 @@ class ContactRecord:
         state["_local"] = None
         state.pop("_by_first", None)
         state.pop("_first_ptr", None)
+        state["kernels"] = None  # (set again by the stepper that resumes)
         return state
 
     # ------------------------------------------------------------------ the followed set
@@ -514,8 +519,14 @@ class ContactRecord:
             self._dirty = True
 
     def _rebuild(self, temperature: np.ndarray) -> None:
-        """New followed set: drop contacts now cold at both ends and the interface."""
+        """New followed set: drop contacts now cold at both ends and the interface
+        (``kernels.rebuild_rows``, if any, does it compiled)."""
         self._flush()
+        rebuild = getattr(getattr(self, "kernels", None), "rebuild_rows", None)
+        if rebuild is not None:
+            self._h0 = rebuild(self, temperature)
+            self._dirty = False
+            return
         idx = np.flatnonzero(self._followed)
         T, thr = temperature, self.threshold
         na = len(T)
@@ -700,6 +711,7 @@ class ContactRecord:
         sub.first, sub.second, sub.weight = ends
         sub.threshold, sub.rate = self.threshold, self.rate
         sub._setup(n_local, len(cand), state=False, index=index)
+        sub.kernels = kernels
         for name, values in (state | kept).items():
             setattr(sub, name, values)
         sub._hot_elements = self._hot_elements[elements]

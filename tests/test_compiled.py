@@ -340,12 +340,26 @@ def _assert_bitwise(a: dict, b: dict) -> None:
         assert np.array_equal(a[name], b[name], equal_nan=a[name].dtype.kind == "f"), name
 
 
-def test_compiled_take_and_put_are_numpys_to_the_bit(monkeypatch):
+def test_compiled_take_put_and_rebuild_are_numpys_to_the_bit(monkeypatch):
     """At every macro step of a run whose later layers reheat earlier ones (contacts coming
-    back, rows rebuilt and appended to): the sub-record the compiled take makes and what
-    the compiled put leaves in the record are numpy's, array by array."""
-    take, put = ContactRecord.take, ContactRecord.put
-    seen = {"take": 0, "put": 0, "rows": 0, "left": 0}
+    back, rows rebuilt and appended to): the sub-record the compiled take makes, what the
+    compiled put leaves in the record and the followed rows a compiled rebuild makes (of
+    the record and of the sub-records) are numpy's, array by array."""
+    take, put, rebuild = ContactRecord.take, ContactRecord.put, ContactRecord._rebuild
+    seen = {"take": 0, "put": 0, "rows": 0, "left": 0, "rebuild": 0, "dropped": 0}
+
+    def checked_rebuild(self, temperature):  # noqa: ANN001, ANN202
+        if self.kernels is None:
+            return rebuild(self, temperature)
+        mine = copy.deepcopy(self)  # (without the kernels: numpy's rebuild)
+        assert mine.kernels is None
+        rebuild(mine, temperature)
+        followed = int(self._followed.sum())
+        rebuild(self, temperature)
+        _assert_bitwise(_arrays(self), _arrays(mine))
+        assert self._h0 == mine._h0 and self._dirty is mine._dirty is False
+        seen["rebuild"] += 1
+        seen["dropped"] += int(self._followed.sum()) < followed
 
     def checked_take(self, elements, n_local, kernels=None):  # noqa: ANN001, ANN202
         sub = take(self, elements, n_local, kernels)
@@ -371,5 +385,7 @@ def test_compiled_take_and_put_are_numpys_to_the_bit(monkeypatch):
 
     monkeypatch.setattr(ContactRecord, "take", checked_take)
     monkeypatch.setattr(ContactRecord, "put", checked_put)
+    monkeypatch.setattr(ContactRecord, "_rebuild", checked_rebuild)
     gd.simulate(gd.rectangle(6, 10, 12), gd.Parameters(method="multirate", compiled_min_elements=0))
     assert seen["take"] == seen["put"] > 30 and seen["rows"] > 20 and seen["left"] > 0, seen
+    assert seen["rebuild"] > seen["take"] and seen["dropped"] > 0, seen

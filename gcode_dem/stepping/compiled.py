@@ -1047,6 +1047,72 @@ def put_contacts(record: ContactRecord, sub: ContactRecord) -> np.ndarray:
     )  # fmt: skip
 
 
+@numba.njit(**_NJIT)
+def _rebuild_index(followed, above, first, second, T, thr, integral):
+    """ContactRecord._rebuild's new followed set, in its order (the fully healed first,
+    each part by contact id): ``(ids, how many are healed)``; the contacts it drops are
+    no longer ``followed``."""
+    na, n_kept, n_healed = len(T), 0, 0
+    for c in range(len(followed)):
+        if not followed[c]:
+            continue
+        fa, fb = first[c], second[c]
+        if above[c] or (fa < na and fb < na and (T[fa] >= thr or T[fb] >= thr)):
+            n_kept += 1
+            n_healed += not integral[c] < 1.0
+        else:
+            followed[c] = False
+    ids = np.empty(n_kept, np.int64)
+    healed, healing = 0, n_healed
+    for c in range(len(followed)):
+        if followed[c]:
+            if integral[c] < 1.0:
+                ids[healing] = c
+                healing += 1
+            else:
+                ids[healed] = c
+                healed += 1
+    return ids, n_healed
+
+
+@numba.njit(**_NJIT)
+def _fill_rows(at, ids, floats, above, rows, ends):
+    """FollowedRows._put_rows from an owner's full arrays: rows ``at ..`` for ``ids``."""
+    row_of, rows_idx, block, rows_above = rows
+    p_ind, p_dat, pair_elements, pair_weights = ends
+    for j in range(len(ids)):
+        c, r = ids[j], at + j
+        rows_idx[r], row_of[c] = c, r
+        for f in range(len(floats)):
+            block[f, r] = floats[f][c]
+        rows_above[r] = above[c]
+        for e in range(2):
+            p_ind[2 * r + e], p_dat[2 * r + e] = pair_elements[c, e], pair_weights[c, e]
+
+
+def _put_owner_rows(rows: Any, at: int, ids: np.ndarray, record: ContactRecord) -> None:
+    """:meth:`FollowedRows._put_rows` with ``record``'s full arrays as the state, compiled."""
+    _fill_rows(
+        at,
+        ids,
+        tuple(getattr(record, name) for name in _FLOATS),
+        record._above,
+        (rows.row_of, rows.arr["idx"], rows.block, rows.arr["_above"]),
+        (rows._p_indices, rows._p_data, rows.pair_elements, rows.pair_weights),
+    )
+
+
+def rebuild_rows(record: ContactRecord, temperature: np.ndarray) -> int:
+    """:meth:`ContactRecord._rebuild` after its flush, compiled: the new followed set and
+    its rows; returns how many of them are fully healed (the record's ``_h0``)."""
+    ids, healed = _rebuild_index(
+        record._followed, record._above, record.first, record.second, temperature,
+        float(record.threshold), record.integral,
+    )  # fmt: skip
+    record._rows.reset(ids, record, _put_owner_rows)
+    return int(healed)
+
+
 #: ContactRecord's kept arrays (records._KEPT) by kind, as _take_state takes them.
 _KEPT_FLOATS = ("formed_time", "cover_temperature", "last_below")
 _KEPT_BOOLS = ("ever_above", "_followed")
@@ -1313,4 +1379,5 @@ RECORD_KERNELS = SimpleNamespace(
     activate=record_activate,
     take_contacts=take_contacts,
     put_contacts=put_contacts,
+    rebuild_rows=rebuild_rows,
 )

@@ -58,6 +58,8 @@ def load_compiled(record: ElementRecord | None) -> Callable | None:
         return None
     if record is not None:  # (the cooldown's steps after the print use it too)
         record.kernels = RECORD_KERNELS
+        if record.contacts is not None:
+            record.contacts.kernels = RECORD_KERNELS
     return CompiledHeun
 
 
