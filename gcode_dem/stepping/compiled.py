@@ -1253,13 +1253,21 @@ class CompiledHeun:
     deposit_events = staticmethod(deposit_events)
     fast_set_rows = staticmethod(fast_set_rows)
 
-    def __init__(self, K: sp.csr_array, rk3: bool = False):
+    def __init__(self, K: sp.csr_array | None, rk3: bool = False, csr: tuple | None = None):
         self.rk3 = rk3
-        size = K.shape[0]
-        self.csr = (K.indptr.astype(np.int64), K.indices.astype(np.int64), K.data.astype(float))
+        if csr is None:
+            csr = (K.indptr.astype(np.int64), K.indices.astype(np.int64), K.data.astype(float))
+        self.csr = csr
+        size = len(csr[0]) - 1
         self.scratch = np.empty((5, size))  # sums, before, k1, k2, the record's start
         self.dtw, self.fixed = np.empty(size), np.empty(size)
         self.offsets = self.plate = np.empty(0)
+
+    @classmethod
+    def from_csr(cls, indptr: np.ndarray, indices: np.ndarray, data: np.ndarray) -> CompiledHeun:
+        """The same for the square CSR matrix of these arrays (int64 indices, float
+        data), without building a scipy matrix (multirate's fast set, every macro step)."""
+        return cls(None, csr=(indptr, indices, data))
 
     def __call__(
         self,

@@ -34,6 +34,7 @@ dropped, with the accuracy against the paper's stepper at a fine step: docs/perf
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -209,9 +210,8 @@ class _FastSet:
             o.scratch,
         )
         self.m = m = len(self.index)
-        k_ff = sp.csr_array((data, indices, indptr), shape=(m, m))
-        self.add_ff = product_adder(k_ff)
-        self.heun = heun_steps if o.compiled is None else o.compiled(k_ff)
+        self.k_ff = (data, indices, indptr)
+        self.heun = heun_steps if o.compiled is None else o.compiled.from_csr(indptr, indices, data)
         self.fast_pass = getattr(self.heun, "fast_pass", None)
         # (the contacts to the slow set: all formed by t0)
         self.fs_row, self.fs_col, self.fs_val = across
@@ -227,6 +227,11 @@ class _FastSet:
         self.w_end = o.inv_c[index]
         self.events: list[tuple[float, slice, np.ndarray, np.ndarray, np.ndarray]] = []
         self.flat_events: tuple[np.ndarray, ...] | None = None  # (compiled: as it takes them)
+
+    @functools.cached_property
+    def add_ff(self) -> Callable[[np.ndarray, np.ndarray], None]:
+        """The fast set's own ``K`` product (numpy's steps: the compiled pass has its rows)."""
+        return product_adder(sp.csr_array(self.k_ff, shape=(self.m, self.m)))
 
     def record_events(self, t0: float, t1: float) -> None:
         """Deposit this step's elements now (global state) and keep the local changes."""
