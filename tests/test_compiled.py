@@ -389,3 +389,38 @@ def test_compiled_take_put_and_rebuild_are_numpys_to_the_bit(monkeypatch):
     gd.simulate(gd.rectangle(6, 10, 12), gd.Parameters(method="multirate", compiled_min_elements=0))
     assert seen["take"] == seen["put"] > 30 and seen["rows"] > 20 and seen["left"] > 0, seen
     assert seen["rebuild"] > seen["take"] and seen["dropped"] > 0, seen
+
+
+def test_compiled_macro_step_passes_are_numpys_to_the_bit():
+    """The macro step's whole-part passes (the slow set's quadratic through its TR-BDF2
+    values, a trajectory at a time, the fast set's prediction) as numpy's."""
+    from gcode_dem.stepping import multirate as mr
+
+    rng = np.random.default_rng(3)
+    n, k, h = 5_000, 4_000, 0.245
+    x0, x_mid, x_end, prev = (400.0 + 50.0 * rng.random(n) for _ in range(4))
+    prev[rng.random(n) < 0.1] = 0.0  # (not yet deposited at the last step's start)
+    for mine, theirs in zip(
+        compiled.quadratic_through(x0, x_mid, x_end, h),
+        mr.quadratic_through(x0, x_mid, x_end, h),
+        strict=True,
+    ):
+        assert np.array_equal(mine, theirs)
+    a, b = mr.quadratic_through(x0[:k], x_mid[:k], x_end[:k], h)
+    assert np.array_equal(
+        compiled.along(x0, x_mid, x_end, 0.3 * h), mr.along(x0, x_mid, x_end, 0.3 * h)
+    )
+
+    class Owner:  # what _Multirate._prediction reads
+        compiled, prev_T, prev_t = None, prev, 10.0
+        params = gd.Parameters(method="multirate")
+        prev_quad = (a, b, h, rng.random(k) < 0.7)
+
+    owner = Owner()
+    for quad in (Owner.prev_quad, None):
+        owner.prev_quad, owner.compiled = quad, None
+        theirs = mr._Multirate._prediction(owner, x0, 10.25)
+        owner.compiled = compiled.CompiledHeun
+        mine = mr._Multirate._prediction(owner, x0, 10.25)
+        assert all(np.array_equal(u, v) for u, v in zip(mine, theirs, strict=True))
+        assert bool(np.any(theirs[1] != 0.0)) is (quad is not None)

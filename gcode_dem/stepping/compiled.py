@@ -1245,6 +1245,45 @@ def _step_books(
 COMPILED_LOOPS = ImplicitLoops(_cg_direction, _cg_update, _first_stage, _second_stage, _step_books)
 
 
+@numba.njit(**_NJIT)
+def quadratic_through(x0, x_mid, x_end, h):
+    """multirate.quadratic_through in one pass, its arithmetic in its order."""
+    g = TRBDF2_GAMMA * h
+    det = g * h * (h - g)
+    a, b = np.empty(len(x0)), np.empty(len(x0))
+    for i in range(len(x0)):
+        d1, d2 = x_mid[i] - x0[i], x_end[i] - x0[i]
+        a[i] = (d1 * h * h - d2 * g * g) / det
+        b[i] = (g * d2 - h * d1) / det
+    return a, b
+
+
+@numba.njit(**_NJIT)
+def along(x0, rate, curvature, s):
+    """multirate.along in one pass: ``x0 + s (rate + s curvature)``."""
+    out = np.empty(len(x0))
+    for i in range(len(x0)):
+        out[i] = x0[i] + s * (rate[i] + s * curvature[i])
+    return out
+
+
+@numba.njit(**_NJIT)
+def predicted(at_t0, prev_T, dt_prev, quad, h, slow):
+    """multirate._Multirate._prediction's rate and curvature in one pass: the secant of
+    the last step (``dt_prev`` long), the last step's quadratic ``quad = (a, b)`` (``h``
+    long) continued where the element was ``slow`` in it (none if ``slow`` is empty)."""
+    na0 = len(at_t0)
+    rate, curvature = np.empty(na0), np.zeros(na0)
+    a, b = quad
+    for i in range(na0):
+        if i < len(slow) and slow[i]:
+            rate[i] = a[i] + 2.0 * b[i] * h
+            curvature[i] = b[i]
+        else:
+            rate[i] = (at_t0[i] - prev_T[i]) / dt_prev if prev_T[i] > 0 else 0.0
+    return rate, curvature
+
+
 class CompiledHeun:
     """``heun_steps`` (``rk3_steps`` with ``rk3``; same arguments, same results to
     rounding) for the operators of one CSR matrix ``K``; :meth:`fast_pass`, the multirate
@@ -1252,6 +1291,9 @@ class CompiledHeun:
 
     deposit_events = staticmethod(deposit_events)
     fast_set_rows = staticmethod(fast_set_rows)
+    quadratic_through = staticmethod(quadratic_through)
+    along = staticmethod(along)
+    predicted = staticmethod(predicted)
 
     def __init__(self, K: sp.csr_array | None, rk3: bool = False, csr: tuple | None = None):
         self.rk3 = rk3

@@ -160,6 +160,11 @@ def fast_set_rows(
     )
 
 
+def along(x0: np.ndarray, rate: np.ndarray, curvature: np.ndarray, s: float) -> np.ndarray:
+    """``x0 + s (rate + s curvature)``: a quadratic trajectory at ``s``."""
+    return x0 + s * (rate + s * curvature)
+
+
 def quadratic_through(
     x0: np.ndarray, x_mid: np.ndarray, x_end: np.ndarray, h: float
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -376,6 +381,10 @@ class _Multirate:
         big = n >= self.params.compiled_min_elements
         self.compiled = load_compiled(self.record) if big else None
         self.loops = implicit_loops(self.compiled is not None)
+        # (whole-part passes of a macro step: numpy's, or the same in one compiled loop)
+        numpy_passes = self.compiled is None
+        self.quadratic = quadratic_through if numpy_passes else self.compiled.quadratic_through
+        self.along = along if numpy_passes else self.compiled.along
         self.scratch = np.empty(n if self.compiled is not None else 0, np.int64)
 
     # ------------------------------------------------------------------ state
@@ -480,8 +489,8 @@ class _Multirate:
         x_mid, x_end = self.slow_step(t0, h, slow, solve, self.flux(na, t0))
         self.st.T[:na] = x_end
         if self.record is not None:
-            a, b = quadratic_through(before, x_mid, x_end, h)
-            mid = before + (0.5 * h) * (a + (0.5 * h) * b)
+            a, b = self.quadratic(before, x_mid, x_end, h)
+            mid = self.along(before, a, b, 0.5 * h)
             printing = t0 < self.schedule.print_end
             self.record.step(t0, h, before, x_end, printing=printing, mid=mid)
         self.st.steps += 1
@@ -494,6 +503,14 @@ class _Multirate:
         na0 = len(at_t0)
         if self.prev_t is None:
             return np.zeros(na0), np.zeros(na0)
+        if self.compiled is not None:  # (the same arithmetic in one pass)
+            quad, h, slow = (np.zeros(0), np.zeros(0)), 0.0, np.zeros(0, bool)
+            if self.params.multirate_passes == 1 and self.prev_quad is not None:
+                a, b, h, slow = self.prev_quad
+                quad = (a, b)
+            return self.compiled.predicted(
+                at_t0, self.prev_T[:na0], t0 - self.prev_t, quad, h, slow
+            )
         seen = self.prev_T[:na0] > 0  # deposited at the start of the last step
         rate = np.where(seen, (at_t0 - self.prev_T[:na0]) / (t0 - self.prev_t), 0.0)
         curvature = np.zeros(na0)
@@ -532,8 +549,8 @@ class _Multirate:
         # first guesses of the slow solves: the predicted trajectory at the two stages
         g = TRBDF2_GAMMA * h
         guess: tuple[np.ndarray, np.ndarray] | None = (
-            at_t0 + g * (rate + g * curvature),
-            at_t0 + h * (rate + h * curvature),
+            self.along(at_t0, rate, curvature, g),
+            self.along(at_t0, rate, curvature, h),
         )
         eps = EVENT_RESOLUTION
         out = self.schedule.output_times
@@ -546,7 +563,7 @@ class _Multirate:
                 t0, h, slow, solver, flux0, fs.slow_view(run, h, na0), guess
             )
             if not final:
-                rate, curvature = quadratic_through(at_t0, x_mid, x_end, h)
+                rate, curvature = self.quadratic(at_t0, x_mid, x_end, h)
         # refluxing: the fast set sent heat against the predicted slow temperatures, the
         # slow set took it in against its own; the difference goes back to the fast side
         q0, q1 = TRBDF2_Q0 * h, TRBDF2_Q1 * h
@@ -556,12 +573,12 @@ class _Multirate:
         tf = run.temperature
         tf += np.bincount(fs.fs_row, val * (taken - sent), minlength=fs.m) * fs.w_end
         # frames inside the step: the fast set as stepped, the slow set along its quadratic
-        a, b = quadratic_through(at_t0, x_mid, x_end, h)
+        a, b = self.quadratic(at_t0, x_mid, x_end, h)
         self.prev_quad = (a, b, h, slow)
         for tau, snapshot in zip(frame_times, run.frames, strict=True):
             s_ = tau - t0
             shown = np.full(self.n, np.nan)
-            shown[:na0] = at_t0 + s_ * (a + s_ * b)  # (the fast rows overwritten next)
+            shown[:na0] = self.along(at_t0, a, b, s_)  # (the fast rows overwritten next)
             shown[fs.index] = snapshot
             shown[int(np.searchsorted(self.dep_time, tau + eps, side="right")) :] = np.nan
             self.sink.write(float(tau), shown, self.plate(float(tau)))
@@ -571,7 +588,7 @@ class _Multirate:
             # crossings on the slow elements' quadratic (the fast ones' chord: their
             # contacts among themselves are the sub-record's)
             s_, fast = 0.5 * h, fs.index[: fs.n_old]
-            mid = at_t0 + s_ * (a + s_ * b)
+            mid = self.along(at_t0, a, b, s_)
             mid[fast] = 0.5 * (at_t0[fast] + T[fast])
             printing = t0 < self.schedule.print_end
             self.record.step(t0, h, at_t0, T[:na0], printing=printing, mid=mid)
