@@ -150,7 +150,9 @@ class ElementRecord:
         self.tracking_tg = True
         # compiled versions of step and activate (stepping.compiled.RECORD_KERNELS, set by
         # a stepper that loads them): kernels.step(self, t0, dt, before, after) and
-        # kernels.activate(self, new, temperature, time) -> bool, False: the code below
+        # kernels.activate(self, new, temperature, time) -> bool, False: the code below;
+        # the contact record's take, put and rebuild use its take_contacts, put_contacts
+        # and rebuild_rows
         self.kernels: Any = None
 
     def __getstate__(self) -> dict:
