@@ -883,6 +883,31 @@ _NO_C_ARR = (_F, _F, _B, _B, _B, _F, _F)
 _NO_ROWS = (np.zeros((6, 0)), _B, _I, _I, _I, _F)
 
 
+#: ContactRecord's kept arrays (records._KEPT) by kind, as _take_state takes them.
+_KEPT_FLOATS = ("formed_time", "cover_temperature", "last_below")
+_KEPT_BOOLS = ("ever_above", "_followed")
+assert _KEPT_FLOATS + _KEPT_BOOLS == _KEPT and _KEPT_BOOLS[-1] == "_followed"
+#: records._FRESH as rows of the followed rows' float block.
+_FRESH_ROWS = np.array([_FLOATS.index(name) for name in _FRESH], np.int64)
+
+
+def _state_arrays(record: ContactRecord) -> tuple:
+    """A record's state and kept arrays as :func:`_take_state` and :func:`_put_state`
+    take them: (floats in the rows' order, above, kept floats, kept bools)."""
+    return (
+        tuple(getattr(record, name) for name in _FLOATS),
+        record._above,
+        tuple(getattr(record, name) for name in _KEPT_FLOATS),
+        tuple(getattr(record, name) for name in _KEPT_BOOLS),
+    )
+
+
+def _rows_in_use(rows: Any) -> tuple[int, np.ndarray, np.ndarray]:
+    """``(k, float block, above flags)`` of the followed rows (k = 0, empty arrays: none)."""
+    k = rows.k or 0
+    return (k, rows.block, rows.arr["_above"]) if k else (0, _NO_ROWS[0], _B)
+
+
 @numba.njit(**_NJIT)
 def _grouped(keys, n):
     """network.grouped by a counting sort: the same stable order and starts."""
@@ -976,19 +1001,14 @@ def take_contacts(record: ContactRecord, elements: np.ndarray) -> tuple:
         record._by_first, record._first_ptr, record.first, record.second, record.weight,
         elements, record._local,
     )  # fmt: skip
-    rows = record._rows
-    k = rows.k or 0
-    block, rows_above = (rows.block, rows.arr["_above"]) if k else (_NO_ROWS[0], _B)
-    floats = tuple(getattr(record, name) for name in _FLOATS)
-    kept_f, kept_b = _KEPT_FLOATS, _KEPT_BOOLS
+    k, block, rows_above = _rows_in_use(record._rows)
     out_f, out_above, out_kf, out_kb = _take_state(
-        cand, rows.row_of, k, block, rows_above, floats, record._above,
-        tuple(getattr(record, name) for name in kept_f),
-        tuple(getattr(record, name) for name in kept_b),
-    )  # fmt: skip
+        cand, record._rows.row_of, k, block, rows_above, *_state_arrays(record)
+    )
     state = dict(zip(_FLOATS, out_f, strict=True))
     state["_above"] = out_above
-    kept = dict(zip(kept_f, out_kf, strict=True)) | dict(zip(kept_b, out_kb, strict=True))
+    kept = dict(zip(_KEPT_FLOATS, out_kf, strict=True))
+    kept |= dict(zip(_KEPT_BOOLS, out_kb, strict=True))
     return cand, (first, second, weight), index, state, kept
 
 
@@ -1025,25 +1045,13 @@ def _put_state(ids, row_of, k, block, rows_above, sub, full, fresh):
     return have
 
 
-def _state_arrays(record: ContactRecord) -> tuple:
-    """A record's state and kept arrays as :func:`_put_state` takes them."""
-    return (
-        tuple(getattr(record, name) for name in _FLOATS),
-        record._above,
-        tuple(getattr(record, name) for name in _KEPT_FLOATS),
-        tuple(getattr(record, name) for name in _KEPT_BOOLS),
-    )
-
-
 def put_contacts(record: ContactRecord, sub: ContactRecord) -> np.ndarray:
     """:meth:`ContactRecord.put`'s writes of ``sub`` (flushed) into ``record``, compiled;
     returns which of its contacts have a followed row."""
-    rows = record._rows
-    k = rows.k or 0
-    block, rows_above = (rows.block, rows.arr["_above"]) if k else (_NO_ROWS[0], _B)
+    k, block, rows_above = _rows_in_use(record._rows)
     return _put_state(
-        sub._ids, rows.row_of, k, block, rows_above, _state_arrays(sub), _state_arrays(record),
-        _FRESH_ROWS,
+        sub._ids, record._rows.row_of, k, block, rows_above, _state_arrays(sub),
+        _state_arrays(record), _FRESH_ROWS,
     )  # fmt: skip
 
 
@@ -1095,8 +1103,7 @@ def _put_owner_rows(rows: Any, at: int, ids: np.ndarray, record: ContactRecord) 
     _fill_rows(
         at,
         ids,
-        tuple(getattr(record, name) for name in _FLOATS),
-        record._above,
+        *_state_arrays(record)[:2],
         (rows.row_of, rows.arr["idx"], rows.block, rows.arr["_above"]),
         (rows._p_indices, rows._p_data, rows.pair_elements, rows.pair_weights),
     )
@@ -1111,14 +1118,6 @@ def rebuild_rows(record: ContactRecord, temperature: np.ndarray) -> int:
     )  # fmt: skip
     record._rows.reset(ids, record, _put_owner_rows)
     return int(healed)
-
-
-#: ContactRecord's kept arrays (records._KEPT) by kind, as _take_state takes them.
-_KEPT_FLOATS = ("formed_time", "cover_temperature", "last_below")
-_KEPT_BOOLS = ("ever_above", "_followed")
-assert _KEPT_FLOATS + _KEPT_BOOLS == _KEPT and _KEPT_BOOLS[-1] == "_followed"
-#: records._FRESH as rows of the followed rows' float block.
-_FRESH_ROWS = np.array([_FLOATS.index(name) for name in _FRESH], np.int64)
 
 
 def _activation_args(record: ElementRecord | None, state: np.ndarray) -> tuple:

@@ -503,19 +503,16 @@ class _Multirate:
         na0 = len(at_t0)
         if self.prev_t is None:
             return np.zeros(na0), np.zeros(na0)
+        quad = self.prev_quad if self.params.multirate_passes == 1 else None
         if self.compiled is not None:  # (the same arithmetic in one pass)
-            quad, h, slow = (np.zeros(0), np.zeros(0)), 0.0, np.zeros(0, bool)
-            if self.params.multirate_passes == 1 and self.prev_quad is not None:
-                a, b, h, slow = self.prev_quad
-                quad = (a, b)
-            return self.compiled.predicted(
-                at_t0, self.prev_T[:na0], t0 - self.prev_t, quad, h, slow
-            )
+            a, b, h, slow = quad or (np.zeros(0), np.zeros(0), 0.0, np.zeros(0, bool))
+            prev = self.prev_T[:na0]
+            return self.compiled.predicted(at_t0, prev, t0 - self.prev_t, (a, b), h, slow)
         seen = self.prev_T[:na0] > 0  # deposited at the start of the last step
         rate = np.where(seen, (at_t0 - self.prev_T[:na0]) / (t0 - self.prev_t), 0.0)
         curvature = np.zeros(na0)
-        if self.params.multirate_passes == 1 and self.prev_quad is not None:
-            a, b, h, slow = self.prev_quad
+        if quad is not None:
+            a, b, h, slow = quad
             k = len(slow)
             rate[:k] = np.where(slow, a + 2.0 * b * h, rate[:k])
             curvature[:k] = np.where(slow, b, 0.0)
