@@ -53,6 +53,15 @@ from .kernels import (
 )
 
 _NJIT = {"cache": True, "nogil": True, "boundscheck": False, "error_model": "numpy"}
+
+
+def _unsigned(index: np.ndarray) -> np.ndarray:
+    """A (non-negative) index array viewed as unsigned, for the gathers of the hot loops:
+    numba checks every signed index for a negative value to wrap, which made the CSR
+    product's gathers half as fast (docs/performance.md)."""
+    return index.view(np.dtype(f"u{index.itemsize}"))
+
+
 #: The followed rows' float block, in FollowedRows' order (what _contact_step reads).
 _FLOATS = ("peak", "time_above", "integral", "_rate_prev", "_log_rate_prev", "_tif")
 assert tuple(n for n in ContactRecord._STATE if n != "_above") == _FLOATS
@@ -502,8 +511,9 @@ def record_activate(
 
 
 _F, _I, _B = np.zeros(0), np.zeros(0, np.int64), np.zeros(0, bool)
+_U = np.zeros(0, np.uint64)
 _NO_EL = (_F, _F, _B, _F, _F)
-_NO_CON = (_I, _I, _F, _B, np.zeros((6, 0)), _B, _I, _I, _F, _F, _B)
+_NO_CON = (_I, _I, _F, _B, np.zeros((6, 0)), _B, _I, _U, _F, _F, _B)
 _NO_CON += ((_I, _I, _F, (_F,) * 6, _B, _I),)  # (what the reheats take)
 
 
@@ -545,7 +555,7 @@ def _record_args(record: ElementRecord | None) -> tuple | None:
         rows.block,
         rows.arr["_above"],
         rows.arr["idx"],
-        rows._p_indices,
+        _unsigned(rows._p_indices),
         rows._p_data,
         c.last_below,
         c.ever_above,
@@ -880,7 +890,7 @@ def fast_set_rows(
 
 _NO_ENDS = (_I, np.zeros(1, np.int64), _I, _I, _F)
 _NO_C_ARR = (_F, _F, _B, _B, _B, _F, _F)
-_NO_ROWS = (np.zeros((6, 0)), _B, _I, _I, _I, _F)
+_NO_ROWS = (np.zeros((6, 0)), _B, _I, _I, _U, _F)
 
 
 #: ContactRecord's kept arrays (records._KEPT) by kind, as _take_state takes them.
@@ -1149,7 +1159,7 @@ def _contact_args(record: ElementRecord, with_rows: bool = True) -> tuple:
     arrays = _NO_ROWS
     if with_rows:
         arrays = (rows.block, rows.arr["_above"], rows.arr["idx"], rows.row_of)
-        arrays += (rows._p_indices, rows._p_data)
+        arrays += (_unsigned(rows._p_indices), rows._p_data)
     return (
         (record._running_min, record._above),
         record.tg,
@@ -1298,7 +1308,7 @@ class CompiledHeun:
         self.rk3 = rk3
         if csr is None:
             csr = (K.indptr.astype(np.int64), K.indices.astype(np.int64), K.data.astype(float))
-        self.csr = csr
+        self.csr = (_unsigned(csr[0]), _unsigned(csr[1]), csr[2])
         size = len(csr[0]) - 1
         self.scratch = np.empty((5, size))  # sums, before, k1, k2, the record's start
         self.dtw, self.fixed = np.empty(size), np.empty(size)
