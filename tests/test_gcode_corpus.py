@@ -72,3 +72,22 @@ def test_rectangle_gcode_reads_back_identically(tmp_path):
     assert np.allclose(m1.network.capacity, m2.network.capacity, rtol=1e-6)
     assert m2.params.plate_temperature == pytest.approx(333.0)
     assert np.allclose(m2.deposition_temperature, 493.0)
+
+
+def test_settings_found_as_a_full_regex_scan_finds_them():
+    """The settings' byte-search gate skips only the patterns that cannot match: on every
+    corpus file the same values as searching each pattern over the whole text."""
+    from gcode_dem.gcode.reader import _SETTINGS, _settings
+
+    found_any = 0
+    for path in FILES:
+        buf = path.read_bytes()
+        span = 2 << 20
+        text = buf if len(buf) <= 2 * span else buf[:span] + b"\n" + buf[-span:]
+        expected = {}
+        for key, (_, pat) in _SETTINGS.items():
+            if m := re.search(pat, text):
+                expected[key] = m.group(1).decode("ascii", "replace").strip()
+        assert _settings(buf) == expected, path.name
+        found_any += bool(expected)
+    assert found_any >= len(FILES) // 2  # (the corpus's slicers write their settings)

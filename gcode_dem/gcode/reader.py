@@ -476,24 +476,33 @@ def _check_geometry(
     )
 
 
+#: Setting -> (words one of which each match holds, its pattern).
+_SETTINGS = {
+    "flavor": ((b"FLAVOR:",), rb";\s*FLAVOR:\s*([A-Za-z0-9_-]+)"),
+    "filament_diameter": (
+        (b"filament_diameter", b"material_diameter", b"fiber_dia_mm"),
+        rb"(?:filament_diameter|material_diameter|fiber_dia_mm)\s*[=:]\s*([0-9.]+)",
+    ),
+    "prusa_time": (
+        (b"; estimated printing time (normal mode) = ",),
+        rb"; estimated printing time \(normal mode\) = ([^\r\n]+)",
+    ),
+    "cura_time": ((b";TIME:",), rb";TIME:([0-9.]+)"),
+    "kiss_time": ((b"; Estimated Build Time:",), rb"; Estimated Build Time:\s*([0-9.]+) minutes"),
+    "layer_height": ((b"layer_height",), rb"(?:^|\n);?\s*layer_height\s*=\s*([0-9.]+)"),
+}
+
+
 def _settings(buf: bytes) -> dict[str, str]:
     """Slicer settings and header lines the reader uses (comments)."""
     found: dict[str, str] = {}
-    patterns = {
-        "flavor": rb";\s*FLAVOR:\s*([A-Za-z0-9_-]+)",
-        "filament_diameter": (
-            rb"(?:filament_diameter|material_diameter|fiber_dia_mm)\s*[=:]\s*([0-9.]+)"
-        ),
-        "prusa_time": rb"; estimated printing time \(normal mode\) = ([^\r\n]+)",
-        "cura_time": rb";TIME:([0-9.]+)",
-        "kiss_time": rb"; Estimated Build Time:\s*([0-9.]+) minutes",
-        "layer_height": rb"(?:^|\n);?\s*layer_height\s*=\s*([0-9.]+)",
-    }
     # settings live in the header (Cura, Bambu, KISSlicer) or at the end (PrusaSlicer)
     span = 2 << 20
     text = buf if len(buf) <= 2 * span else buf[:span] + b"\n" + buf[-span:]
-    for key, pat in patterns.items():
-        m = re.search(pat, text)
+    for key, (words, pat) in _SETTINGS.items():
+        # (a word every match holds, looked for first: most keys are not in a file, and
+        # a byte search is ~50 times faster than a regex's scan of the 4 MB)
+        m = re.search(pat, text) if any(word in text for word in words) else None
         if m:
             found[key] = m.group(1).decode("ascii", "replace").strip()
     return found
