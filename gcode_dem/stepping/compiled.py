@@ -55,11 +55,14 @@ from .kernels import (
 _NJIT = {"cache": True, "nogil": True, "boundscheck": False, "error_model": "numpy"}
 
 
+_UNSIGNED = {4: np.dtype(np.uint32), 8: np.dtype(np.uint64)}
+
+
 def _unsigned(index: np.ndarray) -> np.ndarray:
     """A (non-negative) index array viewed as unsigned, for the gathers of the hot loops:
     numba checks every signed index for a negative value to wrap, which made the CSR
     product's gathers half as fast (docs/performance.md)."""
-    return index.view(np.dtype(f"u{index.itemsize}"))
+    return index.view(_UNSIGNED[index.itemsize])
 
 
 #: The followed rows' float block, in FollowedRows' order (what _contact_step reads).
