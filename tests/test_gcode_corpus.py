@@ -77,13 +77,12 @@ def test_rectangle_gcode_reads_back_identically(tmp_path):
 def test_settings_found_as_a_full_regex_scan_finds_them():
     """The settings' byte-search gate skips only the patterns that cannot match: on every
     corpus file the same values as searching each pattern over the whole text."""
-    from gcode_dem.gcode.reader import _SETTINGS, _settings
+    from gcode_dem.gcode.reader import _SETTINGS, _settings, _settings_text
 
     found_any = 0
     for path in FILES:
         buf = path.read_bytes()
-        span = 2 << 20
-        text = buf if len(buf) <= 2 * span else buf[:span] + b"\n" + buf[-span:]
+        text = _settings_text(buf)
         expected = {}
         for key, (_, pat) in _SETTINGS.items():
             if m := re.search(pat, text):

@@ -493,12 +493,17 @@ _SETTINGS = {
 }
 
 
+def _settings_text(buf: bytes) -> bytes:
+    """Where the settings are looked for: the header (Cura, Bambu, KISSlicer) and the end
+    (PrusaSlicer), 2 MB each."""
+    span = 2 << 20
+    return buf if len(buf) <= 2 * span else buf[:span] + b"\n" + buf[-span:]
+
+
 def _settings(buf: bytes) -> dict[str, str]:
     """Slicer settings and header lines the reader uses (comments)."""
     found: dict[str, str] = {}
-    # settings live in the header (Cura, Bambu, KISSlicer) or at the end (PrusaSlicer)
-    span = 2 << 20
-    text = buf if len(buf) <= 2 * span else buf[:span] + b"\n" + buf[-span:]
+    text = _settings_text(buf)
     for key, (words, pat) in _SETTINGS.items():
         # (a word every match holds, looked for first: most keys are not in a file, and
         # a byte search is ~50 times faster than a regex's scan of the 4 MB)
