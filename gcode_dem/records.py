@@ -151,8 +151,8 @@ class ElementRecord:
         # compiled versions of step and activate (stepping.compiled.RECORD_KERNELS, set by
         # a stepper that loads them): kernels.step(self, t0, dt, before, after) and
         # kernels.activate(self, new, temperature, time) -> bool, False: the code below;
-        # the contact record's take, put and rebuild use its take_contacts, put_contacts
-        # and rebuild_rows
+        # the contact record's own kernels (the same, set with these) take, put and
+        # rebuild through take_contacts, put_contacts and rebuild_rows
         self.kernels: Any = None
 
     def __getstate__(self) -> dict:
@@ -174,8 +174,7 @@ class ElementRecord:
         sub.kernels = self.kernels
         for name in self._ARRAYS:
             setattr(sub, name, getattr(self, name)[index])
-        contacts = self.contacts
-        sub.contacts = None if contacts is None else contacts.take(index, len(index), self.kernels)
+        sub.contacts = None if self.contacts is None else self.contacts.take(index, len(index))
         return sub
 
     def put(self, index: np.ndarray, sub: ElementRecord) -> None:
@@ -183,7 +182,7 @@ class ElementRecord:
         for name in self._ARRAYS:
             getattr(self, name)[index] = getattr(sub, name)
         if self.contacts is not None and sub.contacts is not None:
-            self.contacts.put(sub.contacts, self.kernels)
+            self.contacts.put(sub.contacts)
 
     def activate(self, new: slice, temperature: np.ndarray, time: float = math.nan) -> None:
         """Elements ``new`` were deposited at ``time`` (their contacts form then)."""
@@ -495,7 +494,8 @@ class ContactRecord:
             self._followed = np.zeros(m, bool)
             self._hot_elements = np.zeros(n, bool)
         self._rows = FollowedRows(self._STATE, pair_elements, pair_weights)
-        self.kernels: Any = None  # (ElementRecord.kernels: what rebuilds the rows compiled)
+        # (ElementRecord.kernels, set with it: what takes, puts and rebuilds compiled)
+        self.kernels: Any = None
         self._local: np.ndarray | None = None  # take's scratch (element -> position)
         self._h0 = 0  # rows from _h0 on may still be healing
         self._dirty = True
@@ -699,7 +699,7 @@ class ContactRecord:
             self.ever_above[ids[~down]] = True
 
     # ------------------------------------------------------------------ subsets
-    def take(self, elements: np.ndarray, n_local: int, kernels: Any = None) -> ContactRecord:
+    def take(self, elements: np.ndarray, n_local: int) -> ContactRecord:
         """A record of the contacts between ``elements`` alone, their ends renumbered as
         positions in ``elements`` (sorted); see :meth:`put`. The followed rows stay as
         they are (no rebuild follows). ``kernels.take_contacts``, if any, computes the
@@ -707,6 +707,7 @@ class ContactRecord:
         if self._local is None:  # (built once, on the record that is taken from)
             self._local = np.full(len(self._element_ptr), -1, np.int64)
             self._by_first, self._first_ptr = grouped(self.first, len(self._element_ptr) - 1)
+        kernels = getattr(self, "kernels", None)
         arrays = getattr(kernels, "take_contacts", None) or ContactRecord._take_arrays
         cand, ends, index, state, kept = arrays(self, elements)
         sub = ContactRecord.__new__(ContactRecord)
@@ -736,13 +737,14 @@ class ContactRecord:
         kept = {name: getattr(self, name)[cand] for name in _KEPT}
         return cand, ends, None, self._rows.read(cand, self), kept
 
-    def put(self, sub: ContactRecord, kernels: Any = None) -> None:
+    def put(self, sub: ContactRecord) -> None:
         """Write back what ``sub = self.take(...)`` went through: into the full arrays, and
         into the followed rows for the contacts that have one; contacts the sub-record
         follows and the rows do not join them. ``kernels.put_contacts``, if any, does
         :meth:`_put_arrays` (compiled)."""
         sub._flush()
         ids, rows = sub._ids, self._rows
+        kernels = getattr(self, "kernels", None)
         have = (getattr(kernels, "put_contacts", None) or ContactRecord._put_arrays)(self, sub)
         self._hot_elements[sub._elements] = sub._hot_elements
         self._puts += 1

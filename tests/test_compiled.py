@@ -361,22 +361,26 @@ def test_compiled_take_put_and_rebuild_are_numpys_to_the_bit(monkeypatch):
         seen["rebuild"] += 1
         seen["dropped"] += int(self._followed.sum()) < followed
 
-    def checked_take(self, elements, n_local, kernels=None):  # noqa: ANN001, ANN202
-        sub = take(self, elements, n_local, kernels)
-        if kernels is not None:
-            _assert_bitwise(_arrays(sub), _arrays(take(self, elements, n_local)))
+    def checked_take(self, elements, n_local):  # noqa: ANN001, ANN202
+        sub = take(self, elements, n_local)
+        if self.kernels is not None:
+            kernels, self.kernels = self.kernels, None  # (numpy's take)
+            theirs = take(self, elements, n_local)
+            self.kernels = kernels
+            _assert_bitwise(_arrays(sub), _arrays(theirs))
             seen["take"] += 1
         return sub
 
-    def checked_put(self, sub, kernels=None):  # noqa: ANN001, ANN202
-        if kernels is not None:
+    def checked_put(self, sub):  # noqa: ANN001, ANN202
+        if self.kernels is not None:
             sub._flush()  # (what put does first; then: contacts the sub-record left)
             rows = self._rows
             left = (rows.row_of[sub._ids] >= 0) & ~sub._followed
             seen["left"] += rows.k is not None and bool(left.any())
-            mine, theirs = copy.deepcopy((self, sub))
+            mine, theirs = copy.deepcopy((self, sub))  # (without the kernels: numpy's put)
+            assert mine.kernels is None
             put(mine, theirs)
-            put(self, sub, kernels)
+            put(self, sub)
             _assert_bitwise(_arrays(self), _arrays(mine))
             seen["put"] += 1
             seen["rows"] += self._rows.k is not None
