@@ -3,7 +3,7 @@
 A run with ``output = OUT`` and ``checkpoint_interval > 0`` keeps, beside ``OUT``, the
 directory ``OUT.partial`` (the naming convention :func:`partial_dir`; docs/reliability.md):
 
-* ``frames.bin``: the frames so far, raw rows of ``n`` values (float64, or float32 with
+* ``frames.bin``: the frames so far, raw rows of ``n`` values (float32, or float64 without
   ``output_float32``) appended as they come. An append-only file survives a crash up to
   its last ``fsync``; HDF5 (NetCDF-4) does not survive one while open.
 * ``checkpoint.pkl``: at the first safe point after every ``checkpoint_interval`` seconds

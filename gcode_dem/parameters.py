@@ -310,8 +310,11 @@ class Parameters:
     """Time simulated after the last deposition, s. ``None``: until the plate is at ambient."""
     minimum_cooldown: float = param(60.0, "s", up_to(TIMES))
     """Cooldown used by default when the plate needs no cooling (plate at ambient), s."""
-    output_float32: bool = param(False, "1", FLAG)
-    """Store temperatures as float32 in NetCDF files (half the size, 0.03 mK resolution)."""
+    output_float32: bool = param(True, "1", FLAG)
+    """Store the temperature frames as float32 in NetCDF files (0.03 mK resolution, far
+    inside the model's 0.5 K bound): a third of float64's compressed size, and zlib keeps
+    up with the stepping (float64's random low bytes compress at about 60 MB/s, slower
+    than a mid-size part makes frames). ``False``: float64, the frames to the bit."""
     output_complevel: int = param(4, "1", Check("integer", low=0.0, high=9.0))
     """zlib compression level of NetCDF output, 0 (none) to 9."""
     checkpoint_interval: float = param(60.0, "s", up_to(TIMES, low_open=False))

@@ -57,11 +57,13 @@ def uninterrupted():
 
 
 def assert_same_result(ds, ref) -> None:
-    """Temperatures within 1e-9 K at every frame, the same bond and element results, the
-    energy balance closed over the whole run."""
+    """Temperatures within 1e-9 K at every frame (in the file's precision: the in-memory
+    ``ref`` rounded to float32 by default), the same bond and element results, the energy
+    balance closed over the whole run."""
     assert ds.attrs["complete"] == 1
     np.testing.assert_array_equal(ds.time.values, ref.time.values)
-    a, b = ds.temperature.values, ref.temperature.values
+    a = ds.temperature.values
+    b = ref.temperature.values.astype(a.dtype)
     np.testing.assert_array_equal(np.isnan(a), np.isnan(b))
     assert np.nanmax(np.abs(a - b)) <= 1e-9
     for name in RESULTS:
@@ -83,7 +85,7 @@ def assert_valid_partial(out: Path, ref) -> float:
     deposited = part.deposition_time.values[None, :] <= times[:, None] - 1e-9
     assert not np.isnan(temp[deposited]).any()
     k = len(times)
-    np.testing.assert_array_equal(temp, ref.temperature.values[:k])
+    np.testing.assert_array_equal(temp, ref.temperature.values[:k].astype(temp.dtype))
     assert np.all(part.time_above_tg.values <= ref.time_above_tg.values + 1e-12)
     part.close()
     return reached

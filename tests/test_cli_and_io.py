@@ -260,8 +260,10 @@ def test_numerics_do_not_import_xarray_or_cli():
 
 
 def test_streamed_file_equals_in_memory_result(tmp_path):
+    """With float64 frames the file is the in-memory result to the bit; with the default
+    float32 frames it is that result with its temperatures rounded to float32."""
     tp = gd.rectangle(3, 4, 5)
-    p = gd.Parameters(cooldown=30.0)
+    p = gd.Parameters(cooldown=30.0, output_float32=False)
     mem = gd.simulate(tp, p)
     streamed = gd.simulate(tp, p, output=tmp_path / "s.nc").load()
     skip = {"stepping_wall_time"}
@@ -272,6 +274,10 @@ def test_streamed_file_equals_in_memory_result(tmp_path):
     for name in mem.variables:
         assert mem[name].attrs == streamed[name].attrs, name
     assert list(tmp_path.iterdir()) == [tmp_path / "s.nc"]
+    default = gd.simulate(tp, gd.Parameters(cooldown=30.0), output=tmp_path / "d.nc").load()
+    assert default.temperature.dtype == np.float32
+    np.testing.assert_array_equal(default.temperature.values, mem.temperature.values.astype("f4"))
+    xr.testing.assert_equal(default.drop_vars("temperature"), mem.drop_vars("temperature"))
 
 
 def test_float32_output_and_chunking(tmp_path):

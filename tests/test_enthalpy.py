@@ -305,5 +305,6 @@ def test_a_tabled_run_resumes_to_the_uninterrupted_result(tmp_path, monkeypatch)
         with pytest.raises(Crash):
             gd.simulate(tp, p, output=out)
     got = gd.simulate(tp, p, output=out, resume=True)
-    np.testing.assert_array_equal(got.temperature.values, ref.temperature.values)
+    got_t = got.temperature.values  # (the file's float32: ref rounded to it)
+    np.testing.assert_array_equal(got_t, ref.temperature.values.astype(got_t.dtype))
     assert got.attrs["energy_balance_relative_error"] < 1e-9
