@@ -222,10 +222,36 @@ def test_compiled_depositions_change_the_state_as_its_own_code():
     assert hi[-1] == states[0].na and (hi[:-1] == lo[1:]).all() and (hi - lo)[-1] == 4
 
 
+@pytest.mark.parametrize("index", [np.int32, np.int64])
+def test_compiled_csr_product_is_scipys_to_the_bit(index):
+    """The big parts' CSR products compiled (two entries a pass): scipy's kernel's sums
+    from what ``out`` holds, on all rows and on leading ones only, rows of every length
+    (corner, edge and inner elements, one without contacts)."""
+    import scipy.sparse as sp
+    from scipy.sparse._sparsetools import csr_matvec
+
+    K = gd.build_model(gd.rectangle(3, 5, 6)).network.conductance_matrix()
+    A = sp.csr_array(sp.block_diag([-0.5 * K, sp.csr_array((1, 1))]))  # (the last row empty)
+    n = A.shape[0]
+    lengths = np.diff(A.indptr)
+    assert 0 in lengths and len(set(lengths[lengths > 0] % 2)) == 2  # (odd and even)
+    indptr, indices = A.indptr.astype(index), A.indices.astype(index)
+    rng = np.random.default_rng(5)
+    x = 300.0 + 200.0 * rng.random(n)
+    for rows in (n, n // 3, 1, 0):
+        start = rng.random(rows) * 1e3
+        want, got = start.copy(), start.copy()
+        csr_matvec(rows, n, indptr[: rows + 1], indices, A.data, x, want)
+        compiled.csr_matvec(rows, n, indptr[: rows + 1], indices, A.data, x, got)
+        assert np.array_equal(want, got), rows
+        assert rows <= 1 or not np.array_equal(want, start)
+
+
 @pytest.mark.parametrize("held", [False, True])
 def test_compiled_conjugate_gradients_are_numpys_to_the_bit(held):
-    """The slow solves' element-wise passes fused into compiled loops: the same iterates,
-    so the same solution to the bit, and that solution solves the system."""
+    """The slow solves' element-wise passes fused into compiled loops and their products
+    compiled: the same iterates, so the same solution to the bit, and that solution solves
+    the system."""
     import scipy.sparse as sp
 
     from gcode_dem.stepping.kernels import NUMPY_LOOPS, jacobi_cg, product_adder
@@ -238,11 +264,20 @@ def test_compiled_conjugate_gradients_are_numpys_to_the_bit(held):
     b, x0 = 1e-2 * rng.random(n) + coef * 400.0, np.full(n, 390.0)
     rows = np.arange(0, n, 7) if held else np.zeros(0, np.int64)
     b[rows], x0[rows] = 0.0, 0.0
-    add_half_k = product_adder(-0.5 * K)
     got = [
-        jacobi_cg(add_half_k, coef, b, x0, np.zeros(n), 1e-12, rows, loops=loops)
+        jacobi_cg(
+            product_adder(-0.5 * K, loops.matvec),
+            coef,
+            b,
+            x0,
+            np.zeros(n),
+            1e-12,
+            rows,
+            loops=loops,
+        )
         for loops in (NUMPY_LOOPS, compiled.COMPILED_LOOPS)
     ]
+    assert compiled.COMPILED_LOOPS.matvec is compiled.csr_matvec
     assert np.array_equal(got[0], got[1])
     free = np.setdiff1d(np.arange(n), rows)
     A = (sp.diags_array(coef) - 0.5 * K).tocsr()[free][:, free]

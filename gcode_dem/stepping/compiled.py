@@ -1251,10 +1251,36 @@ def _step_books(
             gp_w[i] = weight[i] * gp[i]
 
 
+@numba.njit(**_NJIT)
+def _csr_rows(n_row, indptr, indices, data, x, out):
+    """``out[:n_row] += (A @ x)[:n_row]``, each row summed in order from ``out`` as scipy's
+    kernel sums it (the same results to the bit), two entries a pass: fewer loop branches
+    in the rows of a few contacts (unsigned indices)."""
+    for i in range(n_row):
+        s = out[i]
+        k, end = np.int64(indptr[i]), np.int64(indptr[i + 1])  # (uint64 + 1: a float)
+        while k + 1 < end:
+            s += data[k] * x[indices[k]]
+            s += data[k + 1] * x[indices[k + 1]]
+            k += 2
+        if k < end:
+            s += data[k] * x[indices[k]]
+        out[i] = s
+
+
+def csr_matvec(n_row, n_col, indptr, indices, data, x, out) -> None:  # noqa: ANN001, ARG001
+    """scipy's ``_sparsetools.csr_matvec`` (its arguments and results), compiled: 3-5 %
+    faster than scipy's on 7,200-125,000 rows, 4-19 % on 1,000,000, whose matrix streams
+    from memory (docs/performance.md)."""
+    _csr_rows(n_row, _unsigned(indptr), _unsigned(indices), data, x, out)
+
+
 #: The implicit steps' element-wise passes fused (kernels.jacobi_cg's ``loops`` and the
 #: TR-BDF2 step's): the 125,000-element block's slow solves a tenth to a quarter faster
-#: (docs/performance.md).
-COMPILED_LOOPS = ImplicitLoops(_cg_direction, _cg_update, _first_stage, _second_stage, _step_books)
+#: (docs/performance.md); and their products.
+COMPILED_LOOPS = ImplicitLoops(
+    _cg_direction, _cg_update, _first_stage, _second_stage, _step_books, csr_matvec
+)
 
 
 @numba.njit(**_NJIT)

@@ -311,13 +311,15 @@ class ImplicitLoops:
     beta, first, coef, q)`` and ``update(x, r, p, q, alpha, inv, z)``, and
     :func:`trbdf2_step`'s ``first``, ``second`` and ``books``, as the functions above:
     numpy's here, one compiled loop each in :mod:`gcode_dem.stepping.compiled` (the same
-    arithmetic in the same order, so the same results to the bit)."""
+    arithmetic in the same order, so the same results to the bit); ``matvec``, the CSR
+    kernel of their products (:func:`product_adder`'s; None: scipy's)."""
 
     direction: Callable[..., None] = _cg_direction
     update: Callable[..., None] = _cg_update
     first: Callable[..., None] = _first_stage
     second: Callable[..., None] = _second_stage
     books: Callable[..., None] = _step_books
+    matvec: Callable[..., None] | None = None
 
 
 NUMPY_LOOPS = ImplicitLoops()
@@ -413,19 +415,23 @@ def _increment(
     out *= dtw
 
 
-def product_adder(A: sp.csr_array) -> Callable[[np.ndarray, np.ndarray], None]:
+def product_adder(
+    A: sp.csr_array, kernel: Callable[..., None] | None = None
+) -> Callable[[np.ndarray, np.ndarray], None]:
     """``f(x, out)`` doing ``out += (A @ x)[:len(out)]`` without allocating.
 
-    Uses scipy's own CSR kernel directly when it is there: the public ``A @ x`` spends
-    more time in dispatch than in arithmetic at the paper's sizes (measured: 9 us of
-    15 us per step for 1,500 elements).
+    Uses ``kernel`` (with the arguments of scipy's ``csr_matvec``: a compiled one, as
+    ``ImplicitLoops.matvec``), else scipy's own CSR kernel directly when it is there: the
+    public ``A @ x`` spends more time in dispatch than in arithmetic at the paper's sizes
+    (measured: 9 us of 15 us per step for 1,500 elements).
     """
-    try:
-        from scipy.sparse import _sparsetools
+    if kernel is None:
+        try:
+            from scipy.sparse import _sparsetools
 
-        kernel = _sparsetools.csr_matvec
-    except (ImportError, AttributeError):  # pragma: no cover - other scipy layouts
-        kernel = None
+            kernel = _sparsetools.csr_matvec
+        except (ImportError, AttributeError):  # pragma: no cover - other scipy layouts
+            kernel = None
     if kernel is None:  # pragma: no cover
 
         def add(x: np.ndarray, out: np.ndarray) -> None:
@@ -587,7 +593,7 @@ def _implicit_solver(
         )
         return lambda b, guess=None: lu.solve(b)  # noqa: ARG005 - a direct solve needs none
     coef = capacity / h + 0.5 * diag
-    add_half_k = product_adder(-0.5 * sp.csr_array(K))
+    add_half_k = product_adder(-0.5 * sp.csr_array(K), loops.matvec)
     pad = np.zeros(K.shape[1])
     column_sums = coef.copy()
     pad[: len(coef)] = 1.0

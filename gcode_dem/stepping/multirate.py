@@ -367,8 +367,6 @@ class _Multirate:
         self.t_amb = self.params.ambient_temperature
         self.hard_times = problem.hard_times
         self.K = problem.conductance_matrix
-        self.add_k = product_adder(self.K)
-        self.add_half_k = product_adder(-0.5 * self.K)
         self.capacity = self.net.capacity
         self.inv_c = state.inv_c
         self.in_set = np.zeros(n, bool)
@@ -381,6 +379,8 @@ class _Multirate:
         big = n >= self.params.compiled_min_elements
         self.compiled = load_compiled(self.record) if big else None
         self.loops = implicit_loops(self.compiled is not None)
+        self.add_k = product_adder(self.K, self.loops.matvec)
+        self.add_half_k = product_adder(-0.5 * self.K, self.loops.matvec)
         # (whole-part passes of a macro step: numpy's, or the same in one compiled loop)
         numpy_passes = self.compiled is None
         self.quadratic = quadratic_through if numpy_passes else self.compiled.quadratic_through
