@@ -1269,9 +1269,9 @@ def _csr_rows(n_row, indptr, indices, data, x, out):
 
 
 def csr_matvec(n_row, n_col, indptr, indices, data, x, out) -> None:  # noqa: ANN001, ARG001
-    """scipy's ``_sparsetools.csr_matvec`` (its arguments and results), compiled: 3-5 %
+    """scipy's ``_sparsetools.csr_matvec`` (its arguments and results), compiled: 0-5 %
     faster than scipy's on 7,200-125,000 rows, 4-19 % on 1,000,000, whose matrix streams
-    from memory (docs/performance.md)."""
+    from memory (``python bench/csr_product.py``; docs/performance.md)."""
     _csr_rows(n_row, _unsigned(indptr), _unsigned(indices), data, x, out)
 
 
