@@ -1183,6 +1183,30 @@ def _contact_args(record: ElementRecord, with_rows: bool = True) -> tuple:
 
 
 @numba.njit(**_NJIT)
+def _cg_start(inv, x, p, q, coef, x0, held):
+    """kernels._cg_start in one pass."""
+    for i in range(len(x)):
+        c, v = coef[i], x0[i]
+        inv[i] = 1.0 / c
+        x[i] = v
+        p[i] = v
+        q[i] = c * v
+    for k in held:
+        inv[k] = x[k] = p[k] = q[k] = 0.0
+
+
+@numba.njit(**_NJIT)
+def _cg_residual(r, z, b, q, inv, held):
+    """kernels._cg_residual in one pass."""
+    for k in held:
+        q[k] = 0.0
+    for i in range(len(r)):
+        ri = b[i] - q[i]
+        r[i] = ri
+        z[i] = inv[i] * ri
+
+
+@numba.njit(**_NJIT)
 def _cg_direction(p, z, beta, first, coef, q):
     """kernels._cg_direction in one pass."""
     for i in range(len(q)):
@@ -1279,7 +1303,14 @@ def csr_matvec(n_row, n_col, indptr, indices, data, x, out) -> None:  # noqa: AN
 #: TR-BDF2 step's): the 125,000-element block's slow solves a tenth to a quarter faster
 #: (docs/performance.md); and their products.
 COMPILED_LOOPS = ImplicitLoops(
-    _cg_direction, _cg_update, _first_stage, _second_stage, _step_books, csr_matvec
+    _cg_start,
+    _cg_residual,
+    _cg_direction,
+    _cg_update,
+    _first_stage,
+    _second_stage,
+    _step_books,
+    csr_matvec,
 )
 
 
@@ -1322,6 +1353,31 @@ def predicted(at_t0, prev_T, dt_prev, quad, h, slow):
     return rate, curvature
 
 
+@numba.njit(**_NJIT)
+def flux_rest(out, diag, T, hA, n_open, t_amb, gp, plate):
+    """multirate._Multirate.flux after its product, in one pass: ``out - D T + air T_amb +
+    gp T_plate``, numpy's arithmetic in its order (``air = hA n_open``)."""
+    for i in range(len(out)):
+        out[i] = (out[i] - diag[i] * T[i]) + (hA[i] * n_open[i] * t_amb + gp[i] * plate)
+
+
+@numba.njit(**_NJIT)
+def slow_system(capacity, diag, h, k_sums, rhs, fast_rows):
+    """The multirate slow solve's ``coef = C/h + D/2``, right-hand side and column sums
+    (``coef + k_sums``) in one pass, as its numpy code has them: 0 on the ``fast_rows``
+    but ``coef``."""
+    n = len(rhs)
+    coef, b, sums = np.empty(n), np.empty(n), np.empty(n)
+    for i in range(n):
+        c = capacity[i] / h + 0.5 * diag[i]
+        coef[i] = c
+        b[i] = rhs[i]
+        sums[i] = c + k_sums[i]
+    for k in fast_rows:
+        b[k] = sums[k] = 0.0
+    return coef, b, sums
+
+
 class CompiledHeun:
     """``heun_steps`` (``rk3_steps`` with ``rk3``; same arguments, same results to
     rounding) for the operators of one CSR matrix ``K``; :meth:`fast_pass`, the multirate
@@ -1332,6 +1388,8 @@ class CompiledHeun:
     quadratic_through = staticmethod(quadratic_through)
     along = staticmethod(along)
     predicted = staticmethod(predicted)
+    flux_rest = staticmethod(flux_rest)
+    slow_system = staticmethod(slow_system)
 
     def __init__(self, K: sp.csr_array | None, rk3: bool = False, csr: tuple | None = None):
         self.rk3 = rk3

@@ -278,6 +278,33 @@ def _step_books(  # noqa: ANN001
         np.multiply(weight, gp, out=weighted[1])
 
 
+def _cg_start(
+    inv: np.ndarray,
+    x: np.ndarray,
+    p: np.ndarray,
+    q: np.ndarray,
+    coef: np.ndarray,
+    x0: np.ndarray,
+    held: np.ndarray,
+) -> None:
+    """``inv = 1 / coef``, ``x = p = x0`` and ``q = coef p``; ``inv``, ``x`` and ``p`` 0 on
+    the rows ``held``."""
+    np.divide(1.0, coef, out=inv)
+    x[:] = x0
+    inv[held], x[held] = 0.0, 0.0
+    p[:] = x
+    np.multiply(coef, p, out=q)
+
+
+def _cg_residual(
+    r: np.ndarray, z: np.ndarray, b: np.ndarray, q: np.ndarray, inv: np.ndarray, held: np.ndarray
+) -> None:
+    """``r = b - q`` with ``q`` 0 on the rows ``held``, and ``z = inv r``."""
+    q[held] = 0.0
+    np.subtract(b, q, out=r)
+    np.multiply(inv, r, out=z)
+
+
 def _cg_direction(
     p: np.ndarray, z: np.ndarray, beta: float, first: bool, coef: np.ndarray, q: np.ndarray
 ) -> None:
@@ -307,13 +334,16 @@ def _cg_update(
 
 @dataclass(frozen=True)
 class ImplicitLoops:
-    """The element-wise passes of the implicit steps: :func:`jacobi_cg`'s ``direction(p, z,
-    beta, first, coef, q)`` and ``update(x, r, p, q, alpha, inv, z)``, and
+    """The element-wise passes of the implicit steps: :func:`jacobi_cg`'s ``start(inv, x, p,
+    q, coef, x0, held)``, ``residual(r, z, b, q, inv, held)``, ``direction(p, z, beta,
+    first, coef, q)`` and ``update(x, r, p, q, alpha, inv, z)``, and
     :func:`trbdf2_step`'s ``first``, ``second`` and ``books``, as the functions above:
     numpy's here, one compiled loop each in :mod:`gcode_dem.stepping.compiled` (the same
     arithmetic in the same order, so the same results to the bit); ``matvec``, the CSR
     kernel of their products (:func:`product_adder`'s; None: scipy's)."""
 
+    start: Callable[..., None] = _cg_start
+    residual: Callable[..., None] = _cg_residual
     direction: Callable[..., None] = _cg_direction
     update: Callable[..., None] = _cg_update
     first: Callable[..., None] = _first_stage
@@ -324,6 +354,7 @@ class ImplicitLoops:
 
 NUMPY_LOOPS = ImplicitLoops()
 _NONE = np.zeros(0)  # (an absent source or guess, for the loops)
+_NO_ROWS = np.zeros(0, np.int64)  # (no rows held)
 
 
 @dataclass(frozen=True, eq=False)
@@ -469,8 +500,8 @@ def jacobi_cg(
     compiled ``loops``). ``add_half_k(v, out)`` adds ``-K/2 @ v`` to ``out`` (the product
     of the first ``len(b)`` rows); ``pad`` is zero beyond ``len(b)`` and as long as ``K``
     has columns (the search direction lives in its head; it is zero again on return). Rows
-    ``held`` stay at 0: ``b`` and ``x0`` are 0 there and so are the directions, so their
-    columns drop out. The residual's power is put back at the end
+    ``held`` stay at 0: ``b`` is 0 there (``x0``'s values there are not used) and so are
+    the directions, so their columns drop out. The residual's power is put back at the end
     (:func:`_put_back_residual`); ``column_sums``, the matrix's column sums over the free
     rows (0 on held ones), saves that a product.
     """
@@ -478,12 +509,9 @@ def jacobi_cg(
     bnorm = float(np.sqrt(b @ b))
     if bnorm == 0.0:
         return np.zeros(n)
-    inv = 1.0 / coef
     held = held if held is not None and len(held) else None
-    if held is not None:
-        inv[held] = 0.0
     p = pad[:n]
-    x, q = x0.copy(), np.empty(n)
+    inv, x, q, r, z = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
 
     def product(v: np.ndarray) -> np.ndarray:  # q = A v, v the head of pad
         np.multiply(coef, v, out=q)
@@ -492,10 +520,11 @@ def jacobi_cg(
             q[held] = 0.0
         return q
 
-    p[:] = x
-    r = b - product(p)
+    held_rows = _NO_ROWS if held is None else held
+    loops.start(inv, x, p, q, coef, x0, held_rows)
+    add_half_k(pad, q)
+    loops.residual(r, z, b, q, inv, held_rows)  # (r = b - A x0)
     tol = rtol * bnorm
-    z = np.multiply(inv, r)
     rho_prev = 0.0
     for it in range(maxiter):
         if float(np.sqrt(r @ r)) < tol:

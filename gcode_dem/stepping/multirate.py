@@ -393,10 +393,14 @@ class _Multirate:
 
     def flux(self, na: int, t: float) -> np.ndarray:
         """``(K - D) T + f`` of the first ``na`` elements at time ``t``, W."""
-        out = np.zeros(na)
-        self.add_k(self.st.T, out)
-        out -= self.st.diag[:na] * self.st.T[:na]
-        out += self.st.air(na) * self.t_amb + self.st.gp[:na] * self.plate(t)
+        st, out = self.st, np.zeros(na)
+        self.add_k(st.T, out)
+        if self.compiled is not None:  # (the same arithmetic in one pass)
+            c = self.compiled
+            c.flux_rest(out, st.diag, st.T, st.hA, st.n_open, self.t_amb, st.gp, self.plate(t))
+            return out
+        out -= st.diag[:na] * st.T[:na]
+        out += st.air(na) * self.t_amb + st.gp[:na] * self.plate(t)
         return out
 
     def k_product(self, na: int, values: np.ndarray, where: np.ndarray) -> np.ndarray:
@@ -425,15 +429,22 @@ class _Multirate:
         if to_fast is not None:
             k_sums += 0.5 * to_fast
 
+        compiled = self.compiled
+
         def solve(h: float, rhs: np.ndarray, guess: np.ndarray) -> np.ndarray:
-            coef = self.capacity[:na] / h + 0.5 * self.st.diag[:na]
-            b, x0, sums = rhs.copy(), guess.copy(), coef + k_sums
-            b[fast_rows], x0[fast_rows], sums[fast_rows] = 0.0, 0.0, 0.0
+            if compiled is not None:  # (the same arithmetic in one pass)
+                coef, b, sums = compiled.slow_system(
+                    self.capacity, st.diag, h, k_sums, rhs, fast_rows
+                )
+            else:
+                coef = self.capacity[:na] / h + 0.5 * st.diag[:na]
+                b, sums = rhs.copy(), coef + k_sums
+                b[fast_rows], sums[fast_rows] = 0.0, 0.0
             return jacobi_cg(
                 self.add_half_k,
                 coef,
                 b,
-                x0,
+                guess,
                 self.buf,
                 SLOW_CG_TOLERANCE,
                 fast_rows,
