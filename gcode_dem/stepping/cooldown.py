@@ -26,9 +26,11 @@ COOLDOWN_STEP_FRACTION = 0.2
 #: Longest step while anything is above Tg, s: a slow crossing (0.6 K/s near the plate
 #: temperature) moves by 0.1 s per 0.06 K, so crossings need shorter steps than temperatures.
 TRACKING_MAX_STEP = 1.0
-#: The records follow each step's cubic in this many pieces (8 and 4 put the bond times
-#: within 1 ms of each other on the accuracy cases, 2 within 3 ms: docs/performance.md).
-RECORD_PIECES = 4
+#: The records follow each step's cubic in this many pieces, each on the quadratic through
+#: its ends and middle (the crossings where multirate's macro steps locate them): 2 put the
+#: bond times as near the fine references as 4 chords did, or nearer, on the accuracy
+#: cases, with half the record steps (docs/performance.md).
+RECORD_PIECES = 2
 #: Each step of the ladder is this many times the last, up to the longest allowed.
 IMPLICIT_GROWTH = 2.0
 #: With a cp table, capacities are refreshed (and the systems refactorised) once an
@@ -208,11 +210,12 @@ class Cooldown:
             record.maybe_stop(T, tp0, t_amb)
             if tracking:
                 # crossings of Tg located on the curve, not on a chord of the step
-                pieces = np.linspace(0.0, h, RECORD_PIECES + 1)
-                ends = [curve(s) for s in pieces]  # (each piece's end is the next's start)
-                for i in range(RECORD_PIECES):
+                pieces = np.linspace(0.0, h, 2 * RECORD_PIECES + 1)
+                at = [curve(s) for s in pieces]  # (each piece's end is the next's start)
+                for i in range(0, 2 * RECORD_PIECES, 2):
                     s0 = pieces[i]
-                    record.step(t + s0, pieces[i + 1] - s0, ends[i], ends[i + 1], False)
+                    ds = pieces[i + 2] - s0
+                    record.step(t + s0, ds, at[i], at[i + 2], False, mid=at[i + 1])
         heat = problem.network.enthalpy
         if heat is not None:  # the heat the step moved, C (x - T), goes into the enthalpy
             h1 = heat.enthalpy(T) + (capacity / problem.network.mass) * (x_end - T)
