@@ -226,10 +226,21 @@ def _contact_step(t0, dt, after, con, thr, rate, h0, k):
         tif[r] = t_a
 
 
+#: Kelvin beyond the bound of _may_cross's quick test (rounding of the quadratic's value).
+_CROSS_MARGIN = 1e-6
+
+
 @numba.njit(**_NJIT)
 def _may_cross(b, m, a, thr):
     """records._may_cross of one value."""
     f0, f1, fm = b - thr, a - thr, m - thr
+    # The quadratic through three equispaced values stays within an eighth of their
+    # spread of them (its Lebesgue constant is 5/4): ends and middle that far on one side
+    # of thr cannot cross it, and the division below is the loop's dearest operation.
+    lo, hi = min(f0, f1, fm), max(f0, f1, fm)
+    reach = 0.125 * (hi - lo) + _CROSS_MARGIN
+    if lo > reach or hi < -reach:
+        return False
     c2 = 2.0 * (f1 + f0 - 2.0 * fm)
     c1 = f1 - f0 - c2
     if c2 == 0.0:
