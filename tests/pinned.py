@@ -17,7 +17,11 @@ their bond times up to 0.3 ms; and when the default below 20,000 elements went f
 the default cases closer to the fine references, Heun's cases added as they were; and when
 they went to a fourth, no longer capped at the median deposition interval; and when
 ``multirate``'s fast set went to Heun's steps at a fifth of the limit: its cases by up to
-0.13 K, and the cases with solves, this machine's BLAS, by up to 2e-8 K)."""
+0.13 K, and the cases with solves, this machine's BLAS, by up to 2e-8 K; and when the slow
+solves took the rows around the fast set first (kernels.LocalRows): the multirate cases'
+elements by up to 0.6 mK, bond times by up to 0.6 ms, a reheat peak of the Bambu Studio
+sample by 0.06 K, an element whose rise after cooling is within ``REHEAT_TOLERANCE`` of
+counting as a reheat)."""
 
 from __future__ import annotations
 

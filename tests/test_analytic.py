@@ -309,6 +309,53 @@ def test_jacobi_cg_solves_with_held_rows():
     assert not jacobi_cg(product_adder(-0.5 * K_pad), coef, np.zeros(n), b, pad, 1e-12).any()
 
 
+def test_jacobi_cg_local_rows_first_solve_the_same_system_in_fewer_products():
+    """A first residual concentrated around held rows (multirate's slow solves: the heat of
+    the fast set's new depositions): solved on the rows around them first (LocalRows), the
+    solve reaches the direct solution to its tolerance in fewer products of the whole
+    matrix, and leaves its scratch vectors zero."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    from gcode_dem.stepping.kernels import LocalRows, jacobi_cg, product_adder
+    from gcode_dem.stepping.multirate import LOCAL_RINGS, rings_around
+
+    K = gd.build_model(gd.rectangle(12, 12, 12)).problem.conductance_matrix
+    n = K.shape[0]
+    coef = 0.5 * np.asarray(K.sum(axis=1)).ravel() + 2e-3  # C/h + D/2, h about 0.25 s
+    held = np.arange(n - 100, n - 40)  # the top layer's newest rows: the fast ones
+    free = np.setdiff1d(np.arange(n), held)
+    A = (sp.diags_array(coef) - 0.5 * K).tocsr()
+    want = np.zeros(n)
+    want[free] = 380.0 + 20.0 * np.sin(np.arange(len(free)) / 50.0)
+    b = A @ want
+    b[held] = 0.0
+    want[free] = spla.spsolve(A[free][:, free].tocsc(), b[free])
+    guess = want.copy()
+    near = rings_around(K, held, 2, n, np.zeros(n, bool))[0]
+    guess[near] += 1.5  # the guess is off next to the held rows only
+    in_set = np.zeros(n, bool)
+    rows, touched = rings_around(K, held, LOCAL_RINGS, n, in_set)
+    assert not in_set.any() and set(near) <= set(rows) and set(rows) < set(touched)
+    half = -0.5 * K
+    products, solutions, pad = [], [], np.zeros(n)
+    for local in (None, LocalRows(half, rows, touched, pad)):
+        count = [0]
+        inner = product_adder(half)
+
+        def add(v, out, inner=inner, count=count):  # noqa: ANN001, ANN202
+            count[0] += 1
+            inner(v, out)
+
+        x = jacobi_cg(add, coef, b, guess, np.zeros(n), 1e-9, held, local=local)
+        products.append(count[0])
+        solutions.append(x)
+    assert not pad.any()
+    for x in solutions:
+        assert np.abs(x - want).max() < 1e-5 and np.all(x[held] == 0.0)
+    assert products[1] <= products[0] - 2, products
+
+
 def test_jacobi_cg_leaves_no_power_in_its_residual():
     """Stopped early, the solve still conserves energy: its residual sums to zero (the
     power it would create or lose), whatever the tolerance, held rows or not."""

@@ -285,6 +285,49 @@ def test_compiled_conjugate_gradients_are_numpys_to_the_bit(held):
     assert np.all(got[1][rows] == 0.0)
 
 
+def test_compiled_local_rows_are_numpys_to_the_bit():
+    """The slow solves' rows around the fast set (multirate.rings_around: the rows within so
+    many contacts by graph distance) and their first pass (kernels.LocalRows), compiled:
+    numpy's rows, and the same solution to the bit."""
+    import scipy.sparse.csgraph as csgraph
+
+    from gcode_dem.stepping.kernels import NUMPY_LOOPS, LocalRows, jacobi_cg, product_adder
+    from gcode_dem.stepping.multirate import rings_around
+
+    K = gd.build_model(gd.rectangle(6, 10, 12)).problem.conductance_matrix
+    n = K.shape[0]
+    na, held = 650, np.arange(560, 600)  # (rows from na on: not yet deposited)
+    in_set = np.zeros(n, bool)
+    got = [f(K, held, 3, na, in_set) for f in (rings_around, compiled.rings_around)]
+    assert not in_set.any()
+    for a, b in zip(got[0], got[1], strict=True):
+        assert np.array_equal(a, b)
+    graph = K[:na][:, :na]
+    dist = csgraph.shortest_path(graph, unweighted=True, indices=held).min(axis=0)
+    assert np.array_equal(got[0][0], np.flatnonzero((dist >= 1) & (dist <= 3)))
+    assert np.array_equal(got[0][1], np.flatnonzero((dist >= 1) & (dist <= 4)))
+    coef = 0.5 * np.asarray(K.sum(axis=1)).ravel()[:na] + 2e-3
+    rng = np.random.default_rng(4)
+    b, x0 = coef * (400.0 + rng.random(na)), np.full(na, 399.0)
+    b[held] = 0.0
+    rows, touched = got[0]
+    x = [
+        jacobi_cg(
+            product_adder(-0.5 * K, loops.matvec),
+            coef,
+            b,
+            x0,
+            np.zeros(n),
+            1e-10,
+            held,
+            loops=loops,
+            local=LocalRows(-0.5 * K, rows, touched, np.zeros(n)),
+        )  # fmt: skip
+        for loops in (NUMPY_LOOPS, compiled.COMPILED_LOOPS)
+    ]
+    assert np.array_equal(x[0], x[1])
+
+
 @pytest.mark.parametrize("sources", [False, True])
 def test_compiled_trbdf2_passes_are_numpys_to_the_bit(sources):
     """A TR-BDF2 step with the compiled element-wise passes: the numpy step's results to

@@ -36,6 +36,8 @@ from ..bonds import HealingRate
 from ..records import _FRESH, _KEPT, PRUNE_EVERY, ContactRecord, ElementRecord
 from .events import EVENT_RESOLUTION
 from .kernels import (
+    LOCAL_MAXITER,
+    LOCAL_REDUCTION,
     RECORD_STRIDE,
     RK3_FOUR_THIRDS,
     RK3_THIRD,
@@ -1310,6 +1312,110 @@ def csr_matvec(n_row, n_col, indptr, indices, data, x, out) -> None:  # noqa: AN
     _csr_rows(n_row, _unsigned(indptr), _unsigned(indices), data, x, out)
 
 
+@numba.njit(**_NJIT)
+def _local_pass(indptr, indices, data, coef, inv, x, r, z, pad, rows, touched, reduction, most):
+    """kernels._local_cg, its arithmetic in its order (BLAS's dot products, as numpy's)."""
+    m = len(rows)
+    r_l, z_l, p, q, d = np.empty(m), np.empty(m), np.zeros(m), np.empty(m), np.zeros(m)
+    for a in range(m):
+        r_l[a] = r[rows[a]]
+    target = math.sqrt(np.dot(r_l, r_l)) / reduction
+    rho_prev, it = 0.0, 0
+    while it < most and math.sqrt(np.dot(r_l, r_l)) >= target:
+        for a in range(m):
+            z_l[a] = inv[rows[a]] * r_l[a]
+        rho = np.dot(r_l, z_l)
+        if rho == 0.0:
+            break
+        beta = rho / rho_prev if it else 0.0
+        for a in range(m):
+            p[a] = z_l[a] if it == 0 else z_l[a] + beta * p[a]
+            pad[rows[a]] = p[a]
+        for a in range(m):
+            i, s = rows[a], 0.0
+            for jj in range(indptr[i], indptr[i + 1]):
+                s += data[jj] * pad[indices[jj]]
+            q[a] = coef[i] * p[a] + s
+        alpha = rho / np.dot(p, q)
+        for a in range(m):
+            d[a] += alpha * p[a]
+            r_l[a] -= alpha * q[a]
+        rho_prev, it = rho, it + 1
+    for a in range(m):
+        pad[rows[a]] = d[a]
+        x[rows[a]] += d[a]
+    for t in range(len(touched)):
+        i, s = touched[t], 0.0
+        for jj in range(indptr[i], indptr[i + 1]):
+            s += data[jj] * pad[indices[jj]]
+        r[i] -= coef[i] * pad[i] + s
+        z[i] = inv[i] * r[i]
+    for a in range(m):
+        pad[rows[a]] = 0.0
+    return it
+
+
+def _local_cg(local: Any, coef, inv, x, r, z) -> int:  # noqa: ANN001
+    """kernels._local_cg compiled (:class:`kernels.LocalRows`' first pass)."""
+    k = local.half_k
+    return _local_pass(
+        _unsigned(k.indptr), _unsigned(k.indices), k.data, coef, inv, x, r, z, local.pad,
+        _unsigned(local.rows), _unsigned(local.touched), LOCAL_REDUCTION, LOCAL_MAXITER,
+    )  # fmt: skip
+
+
+@numba.njit(**_NJIT)
+def _rings_around(indptr, indices, seeds, rings, na, level, out):
+    """multirate.rings_around's rows into ``out``, sorted, those within ``rings`` contacts
+    first and then all within one more: returns how many of each. ``level`` (a boolean
+    scratch viewed as bytes: 1 a seed, 2 within ``rings``, 3 one ring further) is all
+    zero again on return; the rows are read off it in order (no sort)."""
+    for s in seeds:
+        level[s] = 1
+    count, lo, hi, low = 0, 0, 0, na
+    for ring in range(rings + 1):
+        start = count
+        mark = 2 if ring < rings else 3
+        for f in range(len(seeds) if ring == 0 else hi - lo):
+            g = seeds[f] if ring == 0 else out[lo + f]
+            for p in range(indptr[g], indptr[g + 1]):
+                c = indices[p]
+                if c < na and level[c] == 0:
+                    level[c] = mark
+                    out[count] = c
+                    low = min(low, c)
+                    count += 1
+        if count == start:
+            break
+        lo, hi = start, count
+    inner = 0
+    for i in range(low, na):
+        if level[i] == 2:
+            out[inner] = i
+            inner += 1
+    k = inner
+    for i in range(low, na):
+        if level[i] >= 2:
+            out[k] = i
+            k += 1
+        level[i] = 0
+    for s in seeds:
+        level[s] = 0
+    return inner, count
+
+
+def rings_around(
+    K: sp.csr_array, seeds: np.ndarray, rings: int, na: int, in_set: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """multirate.rings_around, compiled."""
+    out = np.empty(2 * na, np.int64)
+    inner, count = _rings_around(
+        _unsigned(K.indptr), _unsigned(K.indices), _unsigned(seeds), rings, na,
+        in_set.view(np.uint8), _unsigned(out),
+    )  # fmt: skip
+    return out[:inner], out[inner : inner + count]
+
+
 #: The implicit steps' element-wise passes fused (kernels.jacobi_cg's ``loops`` and the
 #: TR-BDF2 step's): the 125,000-element block's slow solves a tenth to a quarter faster
 #: (docs/performance.md); and their products.
@@ -1322,6 +1428,7 @@ COMPILED_LOOPS = ImplicitLoops(
     _second_stage,
     _step_books,
     csr_matvec,
+    _local_cg,
 )
 
 
@@ -1401,6 +1508,7 @@ class CompiledHeun:
     predicted = staticmethod(predicted)
     flux_rest = staticmethod(flux_rest)
     slow_system = staticmethod(slow_system)
+    rings_around = staticmethod(rings_around)
 
     def __init__(self, K: sp.csr_array | None, rk3: bool = False, csr: tuple | None = None):
         self.rk3 = rk3

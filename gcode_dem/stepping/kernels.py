@@ -35,6 +35,9 @@ RECORD_STRIDE = 2
 #: so the energy balance closes at any tolerance; 1e-9 moved a constant table off the
 #: untabled run by 1.05e-9 K, over what tests/test_enthalpy.py allows).
 CG_TOLERANCE = 1e-10
+#: A solve's local first pass (:class:`LocalRows`): the residual on its rows reduced so
+#: many times, in at most so many iterations (docs/performance.md).
+LOCAL_REDUCTION, LOCAL_MAXITER = 1000.0, 8
 
 
 @dataclass(frozen=True, eq=False)
@@ -332,12 +335,69 @@ def _cg_update(
     np.multiply(inv, r, out=z)
 
 
+@dataclass(eq=False)
+class LocalRows:
+    """Rows of a solve where its first residual sits (multirate's slow rows around the fast
+    set, where the new depositions' heat makes the predicted guess wrong): :func:`jacobi_cg`
+    first reduces the residual there by conjugate gradients on these rows alone (the others
+    held at the guess), then iterates on all rows from what that leaves, to the same
+    stopping rule. A pass over a few thousand rows is a few per cent of a product of the
+    whole part's, and it takes about two of the whole part's iterations.
+
+    ``half_k`` is the solve's ``-K/2`` (all its rows), ``rows`` the local rows and
+    ``touched`` them and their free neighbours (whose residual the pass changes), both
+    sorted and free of held rows; ``pad`` is zero and as long as ``half_k`` has columns.
+    """
+
+    half_k: sp.csr_array
+    rows: np.ndarray
+    touched: np.ndarray
+    pad: np.ndarray
+    sliced: tuple | None = None  # (numpy's pass) half_k's rows `rows` and `touched`
+
+
+def _local_cg(
+    local: LocalRows, coef: np.ndarray, inv: np.ndarray, x: np.ndarray, r: np.ndarray, z: np.ndarray
+) -> int:
+    """:class:`LocalRows`' first pass: Jacobi-preconditioned CG on ``local.rows`` from the
+    residual ``r`` of ``x`` (``z = inv r``), then ``x``, ``r`` and ``z`` updated on every
+    row the change reaches; returns the iterations."""
+    rows, touched, pad = local.rows, local.touched, local.pad
+    if local.sliced is None:
+        local.sliced = (local.half_k[rows], local.half_k[touched])
+    k_rows, k_touched = local.sliced
+    c_rows, i_rows = coef[rows], inv[rows]
+    r_l = r[rows]
+    d, p = np.zeros(len(rows)), np.zeros(len(rows))
+    target = float(np.sqrt(r_l @ r_l)) / LOCAL_REDUCTION
+    rho_prev, it = 0.0, 0
+    while it < LOCAL_MAXITER and float(np.sqrt(r_l @ r_l)) >= target:
+        z_l = i_rows * r_l
+        rho = float(r_l @ z_l)
+        if rho == 0.0:
+            break
+        p = z_l if it == 0 else z_l + (rho / rho_prev) * p
+        pad[rows] = p
+        q = c_rows * p + k_rows @ pad
+        alpha = rho / float(p @ q)
+        d += alpha * p
+        r_l -= alpha * q
+        rho_prev, it = rho, it + 1
+    pad[rows] = d
+    x[rows] += d
+    r[touched] -= coef[touched] * pad[touched] + k_touched @ pad
+    z[touched] = inv[touched] * r[touched]
+    pad[rows] = 0.0
+    return it
+
+
 @dataclass(frozen=True)
 class ImplicitLoops:
     """The element-wise passes of the implicit steps: :func:`jacobi_cg`'s ``start(inv, x, p,
     q, coef, x0, held)``, ``residual(r, z, b, q, inv, held)``, ``direction(p, z, beta,
     first, coef, q)`` and ``update(x, r, p, q, alpha, inv, z)``, and
-    :func:`trbdf2_step`'s ``first``, ``second`` and ``books``, as the functions above:
+    :func:`trbdf2_step`'s ``first``, ``second`` and ``books``, as the functions above, and
+    :class:`LocalRows`' pass, ``local(local, coef, inv, x, r, z)``:
     numpy's here, one compiled loop each in :mod:`gcode_dem.stepping.compiled` (the same
     arithmetic in the same order, so the same results to the bit); ``matvec``, the CSR
     kernel of their products (:func:`product_adder`'s; None: scipy's)."""
@@ -350,6 +410,7 @@ class ImplicitLoops:
     second: Callable[..., None] = _second_stage
     books: Callable[..., None] = _step_books
     matvec: Callable[..., None] | None = None
+    local: Callable[..., int] = _local_cg
 
 
 NUMPY_LOOPS = ImplicitLoops()
@@ -492,6 +553,7 @@ def jacobi_cg(
     maxiter: int = 10_000,
     column_sums: np.ndarray | None = None,
     loops: ImplicitLoops = NUMPY_LOOPS,
+    local: LocalRows | None = None,
 ) -> np.ndarray:
     """Solve ``(diag(coef) - K/2) x = b`` by Jacobi-preconditioned conjugate gradients.
 
@@ -503,7 +565,8 @@ def jacobi_cg(
     ``held`` stay at 0: ``b`` is 0 there (``x0``'s values there are not used) and so are
     the directions, so their columns drop out. The residual's power is put back at the end
     (:func:`_put_back_residual`); ``column_sums``, the matrix's column sums over the free
-    rows (0 on held ones), saves that a product.
+    rows (0 on held ones), saves that a product. ``local``: rows where the first residual
+    sits, solved on their own first (:class:`LocalRows`).
     """
     n = len(b)
     bnorm = float(np.sqrt(b @ b))
@@ -524,6 +587,8 @@ def jacobi_cg(
     loops.start(inv, x, p, q, coef, x0, held_rows)
     add_half_k(pad, q)
     loops.residual(r, z, b, q, inv, held_rows)  # (r = b - A x0)
+    if local is not None:
+        loops.local(local, coef, inv, x, r, z)
     tol = rtol * bnorm
     rho_prev = 0.0
     for it in range(maxiter):

@@ -54,6 +54,7 @@ from .kernels import (
     TRBDF2_Q1,
     TRBDF2_W,
     ImplicitSystem,
+    LocalRows,
     Operator,
     heun_steps,
     jacobi_cg,
@@ -75,6 +76,10 @@ HOT_WINDOW_LIMITS, HOT_WINDOW_MAX = 100.0, 4.0
 #: ``ring_window`` left at None: so many limits, at most so many seconds (the 24,500-element
 #: block's fast set 41 % smaller, within the bound: docs/performance.md).
 RING_WINDOW_LIMITS, RING_WINDOW_MAX = 37.5, 1.5
+#: The slow solves' first pass is on the slow rows within so many contacts of the fast set
+#: (:class:`LocalRows`), where 99.9 % of their first residual is (docs/performance.md), if
+#: those and their neighbours are at most a third of the rows.
+LOCAL_RINGS = 4
 
 
 class _Rows:
@@ -126,6 +131,33 @@ def fast_set(
     in_set[ringed] = False
     # the rings pass through the window's older elements, which are fast anyway
     return unique_sorted(np.concatenate([np.arange(first_recent, first_ringed), ringed]))
+
+
+def rings_around(
+    K: sp.csr_array, seeds: np.ndarray, rings: int, na: int, in_set: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The rows below ``na`` within ``rings`` contacts of ``seeds`` (through rows below
+    ``na``; not the seeds), and those within one more: both sorted. ``in_set`` is a
+    boolean scratch array of length n, all False; it is left so."""
+    in_set[seeds] = True
+    reached, frontier = [], seeds
+    for _ in range(rings + 1):
+        cols = _Rows(K, frontier).col
+        cols = unique_sorted(cols[cols < na])
+        cols = cols[~in_set[cols]]
+        if not len(cols):
+            break
+        in_set[cols] = True
+        reached.append(cols)
+        frontier = cols
+    in_set[seeds] = False
+    for cols in reached:
+        in_set[cols] = False
+
+    def joined(parts: list[np.ndarray]) -> np.ndarray:
+        return unique_sorted(np.concatenate(parts)) if parts else np.zeros(0, np.int64)
+
+    return joined(reached[:rings]), joined(reached)
 
 
 def fast_set_rows(
@@ -380,7 +412,12 @@ class _Multirate:
         self.compiled = load_compiled(self.record) if big else None
         self.loops = implicit_loops(self.compiled is not None)
         self.add_k = product_adder(self.K, self.loops.matvec)
-        self.add_half_k = product_adder(-0.5 * self.K, self.loops.matvec)
+        # (-K/2 on K's own index arrays: the local rows read it too)
+        self.half_k = sp.csr_array(
+            (-0.5 * self.K.data, self.K.indices, self.K.indptr), self.K.shape
+        )
+        self.add_half_k = product_adder(self.half_k, self.loops.matvec)
+        self.local_pad = np.zeros(n)  # (LocalRows' scatter vector)
         # (whole-part passes of a macro step: numpy's, or the same in one compiled loop)
         numpy_passes = self.compiled is None
         self.quadratic = quadratic_through if numpy_passes else self.compiled.quadratic_through
@@ -430,6 +467,7 @@ class _Multirate:
             k_sums += 0.5 * to_fast
 
         compiled = self.compiled
+        local = self._local_rows(na, fast_rows)
 
         def solve(h: float, rhs: np.ndarray, guess: np.ndarray) -> np.ndarray:
             if compiled is not None:  # (the same arithmetic in one pass)
@@ -450,9 +488,20 @@ class _Multirate:
                 fast_rows,
                 column_sums=sums,
                 loops=self.loops,
+                local=local,
             )
 
         return solve
+
+    def _local_rows(self, na: int, held: np.ndarray) -> LocalRows | None:
+        """The slow rows around the held (fast) ones that the solves take first."""
+        if not len(held):
+            return None
+        find = rings_around if self.compiled is None else self.compiled.rings_around
+        rows, touched = find(self.K, held, LOCAL_RINGS, na, self.in_set)
+        if not len(rows) or 3 * len(touched) > na:
+            return None
+        return LocalRows(self.half_k, rows, touched, self.local_pad)
 
     def slow_step(
         self,
