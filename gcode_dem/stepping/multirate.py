@@ -116,34 +116,21 @@ def fast_set(
     """
     first_ringed = first_recent if first_ringed is None else max(first_ringed, first_recent)
     core = np.arange(first_ringed, n_next)
-    in_set[core] = True
-    reached, frontier = [core], core
-    for _ in range(rings):
-        cols = _Rows(K, frontier).col
-        cols = unique_sorted(cols[cols < first_ringed])
-        cols = cols[~in_set[cols]]
-        if not len(cols):
-            break
-        in_set[cols] = True
-        reached.append(cols)
-        frontier = cols
-    ringed = np.concatenate(reached)
-    in_set[ringed] = False
+    ringed = np.concatenate([core, *_rings(K, core, rings, first_ringed, in_set)])
     # the rings pass through the window's older elements, which are fast anyway
     return unique_sorted(np.concatenate([np.arange(first_recent, first_ringed), ringed]))
 
 
-def rings_around(
-    K: sp.csr_array, seeds: np.ndarray, rings: int, na: int, in_set: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """The rows below ``na`` within ``rings`` contacts of ``seeds`` (through rows below
-    ``na``; not the seeds), and those within one more: both sorted. ``in_set`` is a
-    boolean scratch array of length n, all False; it is left so."""
+def _rings(
+    K: sp.csr_array, seeds: np.ndarray, rings: int, below: int, in_set: np.ndarray
+) -> list[np.ndarray]:
+    """The rows below ``below`` at 1, 2, ... ``rings`` contacts from ``seeds`` (through such
+    rows), one sorted array a ring; ``in_set`` (all False) is left so."""
     in_set[seeds] = True
     reached, frontier = [], seeds
-    for _ in range(rings + 1):
+    for _ in range(rings):
         cols = _Rows(K, frontier).col
-        cols = unique_sorted(cols[cols < na])
+        cols = unique_sorted(cols[cols < below])
         cols = cols[~in_set[cols]]
         if not len(cols):
             break
@@ -153,6 +140,16 @@ def rings_around(
     in_set[seeds] = False
     for cols in reached:
         in_set[cols] = False
+    return reached
+
+
+def rings_around(
+    K: sp.csr_array, seeds: np.ndarray, rings: int, na: int, in_set: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The rows below ``na`` within ``rings`` contacts of ``seeds`` (through rows below
+    ``na``; not the seeds), and those within one more: both sorted. ``in_set`` is a
+    boolean scratch array of length n, all False; it is left so."""
+    reached = _rings(K, seeds, rings + 1, na, in_set)
 
     def joined(parts: list[np.ndarray]) -> np.ndarray:
         return unique_sorted(np.concatenate(parts)) if parts else np.zeros(0, np.int64)
