@@ -42,7 +42,7 @@ from .errors import GcodeDemError, OutputError
 
 PARTIAL_SUFFIX = ".partial"
 CHECKPOINT, FRAMES, SKELETON = "checkpoint.pkl", "frames.bin", "skeleton.nc"
-FORMAT = 2  # 2: the contact record keeps the log of the healing rate
+FORMAT = 3  # 2: the contact record keeps the log of the healing rate; 3: and when it healed
 #: parameters that do not change the result, so a run may resume with other values
 NOT_FINGERPRINTED = ("checkpoint_interval", "output_complevel")
 SIGNAL_EXIT = {signal.SIGINT: 130, signal.SIGTERM: 143}

@@ -39,6 +39,8 @@ REHEAT_TOLERANCE = 1e-6
 #: block's rebuilds took 2.3 s more, the results the same: docs/performance.md).
 PRUNE_EVERY = 64
 PRUNE_EVERY_PUTS = 64
+#: Slack on the time a healing span is due, s (the steps' ends are sums of steps).
+_DUE_SLACK = 1e-9
 
 
 def quadratic_crossings(
@@ -419,7 +421,7 @@ class FollowedRows:
 
 
 #: What a followed row keeps of the last step.
-_FRESH = ("_tif", "_rate_prev", "_log_rate_prev")
+_FRESH = ("_tif", "_rate_prev", "_log_rate_prev", "_t_heal")
 #: Per-contact arrays outside the followed rows' state that a sub-record carries.
 _KEPT = ("formed_time", "cover_temperature", "last_below", "ever_above", "_followed")
 
@@ -445,9 +447,25 @@ class ContactRecord:
     rises above it again (a reheat by a later deposit). Their state is kept in compact
     arrays with room to grow, so a step is a dozen array operations on the followed
     contacts and one sparse product for their interface temperatures.
+
+    ``heal_span`` (s, 0 by default: every step) lets the rows above the threshold at both
+    ends of a step leave their healing integral for later: each row's integral is taken to
+    ``_t_heal``, at the rate's logarithmic mean from there, at the first step ending
+    ``heal_span`` after the last such step, or sooner where the row is or was below the
+    threshold in a step (where the rate starts or stops); :meth:`results` takes what is
+    left. Multirate's whole record, whose rows change over seconds, uses it.
     """
 
-    _STATE = ("peak", "time_above", "integral", "_above", "_rate_prev", "_log_rate_prev", "_tif")
+    _STATE = (
+        "peak",
+        "time_above",
+        "integral",
+        "_above",
+        "_rate_prev",
+        "_log_rate_prev",
+        "_tif",
+        "_t_heal",
+    )
 
     def __init__(
         self,
@@ -491,6 +509,7 @@ class ContactRecord:
             self._rate_prev = np.zeros(m)
             self._log_rate_prev = np.full(m, -np.inf)
             self._tif = np.full(m, np.nan)
+            self._t_heal = np.zeros(m)
             self._followed = np.zeros(m, bool)
             self._hot_elements = np.zeros(n, bool)
         self._rows = FollowedRows(self._STATE, pair_elements, pair_weights)
@@ -498,6 +517,9 @@ class ContactRecord:
         self.kernels: Any = None
         self._local: np.ndarray | None = None  # take's scratch (element -> position)
         self._h0 = 0  # rows from _h0 on may still be healing
+        self.heal_span = 0.0
+        self._heal_next = -math.inf  # (the end time from which the next span is due)
+        self._t_end = math.nan  # (the end of the last step)
         self._dirty = True
         self._activations = 0
         self._puts = 0
@@ -568,6 +590,7 @@ class ContactRecord:
             "_rate_prev": rate,
             "_log_rate_prev": log_rate,
             "_tif": tif,
+            "_t_heal": np.full(len(ids), time),
         }
         self.formed_time[ids] = time
         self.cover_temperature[ids] = T[fa]
@@ -610,13 +633,23 @@ class ContactRecord:
             known = self._hot_elements[: len(after)]
             risen = np.flatnonzero(hot > known)
             known[:] = hot
-        if self.prepare(before, after, risen):
-            self._step_rows(t0, dt, after, mid)
+        heal = self.heal_due(t0 + dt)
+        if self.prepare(t0, before, after, risen):
+            self._step_rows(t0, dt, after, mid, heal)
 
-    def prepare(self, before: np.ndarray, after: np.ndarray, risen: np.ndarray) -> int:
-        """The first part of a :meth:`step`: the contacts of the elements ``risen`` above
-        the threshold come back, and the followed rows are rebuilt if they must be;
-        returns how many rows the step then updates."""
+    def heal_due(self, t_end: float) -> bool:
+        """Whether the step ending at ``t_end`` takes every healing row's integral (see
+        ``heal_span``); notes the step's end."""
+        self._t_end = t_end
+        if t_end < self._heal_next - _DUE_SLACK:
+            return False
+        self._heal_next = t_end + self.heal_span
+        return True
+
+    def prepare(self, t0: float, before: np.ndarray, after: np.ndarray, risen: np.ndarray) -> int:
+        """The first part of a :meth:`step` from ``t0``: the contacts of the elements
+        ``risen`` above the threshold come back, and the followed rows are rebuilt if they
+        must be; returns how many rows the step then updates."""
         # reheats: an element rising above the threshold brings its contacts back
         if len(risen):
             back = self._contacts_of(risen)
@@ -628,6 +661,7 @@ class ContactRecord:
                 tif = before[fb] + self.weight[back] * (before[fa] - before[fb])
                 self._tif[back] = tif
                 self._log_rate_prev[back], self._rate_prev[back] = self.rate.with_log(tif)
+                self._t_heal[back] = t0
                 self._followed[back] = True
                 if self._rows.k is None or self._dirty:
                     self._dirty = True
@@ -640,10 +674,16 @@ class ContactRecord:
         return self._rows.k or 0
 
     def _step_rows(
-        self, t0: float, dt: float, after: np.ndarray, mid: np.ndarray | None = None
+        self,
+        t0: float,
+        dt: float,
+        after: np.ndarray,
+        mid: np.ndarray | None = None,
+        heal: bool = True,
     ) -> None:
         """The rest of a :meth:`step`: the followed rows' interface temperatures, peaks,
-        crossings, time above and healing."""
+        crossings, time above and healing (of every healing row with ``heal``, else of
+        those below the threshold at an end of the step)."""
         thr, k = self.threshold, self._rows.k or 0
         a = self._rows.arr
         t_b = a["_tif"][:k]
@@ -659,14 +699,22 @@ class ContactRecord:
         # healing: the rate's mean over the step taken as exponential (bonds.log_mean);
         # the fully healed (integral >= 1) rows come before _h0 from the next set change on
         if self._h0 < k:
-            heal = slice(self._h0, k)
-            log_r, r = self.rate.with_log(t_a[heal])
-            a["integral"][heal] += dt * log_mean(
-                a["_rate_prev"][heal], r, a["_log_rate_prev"][heal], log_r
-            )
-            a["_rate_prev"][heal], a["_log_rate_prev"][heal] = r, log_r
+            rows = slice(self._h0, k)
+            if not heal:  # (where the rate starts or stops, at once)
+                rows = self._h0 + np.flatnonzero(~(was[rows] & now[rows]))
+            self._heal_rows(rows, t_a[rows], t0 + dt)
         was[:] = now
         t_b[:] = t_a
+
+    def _heal_rows(self, rows: slice | np.ndarray, t_a: np.ndarray, t_end: float) -> None:
+        """The integral of followed ``rows`` (interface temperatures ``t_a``) to ``t_end``."""
+        a = self._rows.arr
+        log_r, r = self.rate.with_log(t_a)
+        span = t_end - a["_t_heal"][rows]
+        mean = log_mean(a["_rate_prev"][rows], r, a["_log_rate_prev"][rows], log_r)
+        a["integral"][rows] += span * mean
+        a["_rate_prev"][rows], a["_log_rate_prev"][rows] = r, log_r
+        a["_t_heal"][rows] = t_end
 
     def _quadratic_rows(self, t0, dt, t_b, t_m, t_a, was, now) -> None:  # noqa: ANN001
         """Time above and crossings of the rows on the quadratic of their interface."""
@@ -780,7 +828,7 @@ class ContactRecord:
         self._flush()
         self._dirty = True
         formed = ~np.isnan(self.formed_time)
-        healing = np.minimum(1.0, self.integral**0.25)
+        healing = np.minimum(1.0, self._integral_to_end() ** 0.25)
         to_last = np.where(self.ever_above, self.last_below - self.formed_time, 0.0)
         to_last = np.where(self._above, np.nan, to_last)
         return {
@@ -790,3 +838,15 @@ class ContactRecord:
             "healing": np.where(formed, healing, np.nan),
             "cover_temperature": self.cover_temperature,
         }
+
+    def _integral_to_end(self) -> np.ndarray:
+        """The integral with what ``heal_span`` left of it to the last step's end (the
+        state itself unchanged: a run goes on as it would have)."""
+        ids = np.flatnonzero(self._followed & self._above & (self._t_heal < self._t_end))
+        if not len(ids):
+            return self.integral
+        log_r, r = self.rate.with_log(self._tif[ids])
+        span = self._t_end - self._t_heal[ids]
+        out = self.integral.copy()
+        out[ids] += span * log_mean(self._rate_prev[ids], r, self._log_rate_prev[ids], log_r)
+        return out

@@ -21,7 +21,9 @@ they went to a fourth, no longer capped at the median deposition interval; and w
 solves took the rows around the fast set first (kernels.LocalRows): the multirate cases'
 elements by up to 0.6 mK, bond times by up to 0.6 ms, a reheat peak of the Bambu Studio
 sample by 0.06 K, an element whose rise after cooling is within ``REHEAT_TOLERANCE`` of
-counting as a reheat)."""
+counting as a reheat; and when multirate's whole record took its rows' healing every
+``HEAL_SPAN`` second: the multirate cases' healing by up to 8e-4, the Bambu Studio sample's
+worst against Euler at 0.5 ms unchanged at 0.0026, the other cases' by rounding)."""
 
 from __future__ import annotations
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from hypothesis import example, given
@@ -344,6 +346,38 @@ def test_healing_integral_converges_at_second_order_and_beats_the_trapezoid():
     assert np.allclose(log_mean(two, zero, low, np.array([-np.inf])), [1.0])
     # an end whose rate underflowed (near WLF's pole): the trapezoid, not NaN
     assert np.allclose(log_mean(zero, two, np.array([-1e17]), low), [1.0])
+
+
+@pytest.mark.parametrize("model", ["wlf", "arrhenius"])
+@pytest.mark.parametrize("span", [0.0, 1.0, 2.5])
+def test_healing_over_spans_is_exact_for_a_rate_exponential_in_time(model, span):
+    """With ``heal_span`` the rows above the threshold take their integral every span,
+    from the rate's logarithmic mean since the last: exact, whatever the span and the
+    steps, for a rate exponential in time; what the last span left is in the results."""
+    from gcode_dem.bonds import HealingRate
+
+    slow = {"reptation_time": 50.0} if model == "arrhenius" else {}  # (integral below 1)
+    params = gd.Parameters(healing_model=model, **slow)
+    rec = ContactRecord(np.array([0]), np.array([1]), np.array([0.5]), params, n_elements=2)
+    rec.heal_span = span
+    rate = HealingRate(params, rec.threshold)
+    # the rate 40 K above the threshold, falling by e every 4 s
+    log_r0, tau = float(rate.with_log(np.array([rec.threshold + 40.0]))[0][0]), -4.0
+
+    def temp(t):  # ln rate = log_r0 + t / tau
+        u = rate.b / (rate.a - (log_r0 + t / tau))
+        return u - rate.shift if model == "wlf" else u
+
+    assert temp(10.0) > rec.threshold
+    rec.activate(slice(0, 2), np.full(2, temp(0.0)), 0.0)
+    times = np.concatenate([np.arange(0.0, 5.0, 0.25), np.arange(5.0, 9.8, 0.3)])
+    for t0, t1 in zip(times[:-1], times[1:], strict=True):
+        rec.step(t0, t1 - t0, np.full(2, temp(t0)), np.full(2, temp(t1)))
+    exact = math.exp(log_r0) * tau * math.expm1(times[-1] / tau)
+    assert rec.results()["healing"][0] ** 4 == pytest.approx(exact, rel=1e-9)
+    rec._flush()
+    if span:  # (the state itself stops at the last span's end)
+        assert rec.integral[0] < 0.99 * exact
 
 
 @given(

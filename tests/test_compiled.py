@@ -83,9 +83,9 @@ def brought_back(monkeypatch):
     counts: list[int] = []
     inner = ContactRecord.prepare
 
-    def prepare(self, before, after, risen):  # noqa: ANN001, ANN202
+    def prepare(self, t0, before, after, risen):  # noqa: ANN001, ANN202
         followed = int(self._followed.sum())
-        out = inner(self, before, after, risen)
+        out = inner(self, t0, before, after, risen)
         counts[-1] += int(self._followed.sum()) > followed
         return out
 

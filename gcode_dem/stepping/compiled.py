@@ -68,7 +68,7 @@ def _unsigned(index: np.ndarray) -> np.ndarray:
 
 
 #: The followed rows' float block, in FollowedRows' order (what _contact_step reads).
-_FLOATS = ("peak", "time_above", "integral", "_rate_prev", "_log_rate_prev", "_tif")
+_FLOATS = ("peak", "time_above", "integral", "_rate_prev", "_log_rate_prev", "_tif", "_t_heal")
 assert tuple(n for n in ContactRecord._STATE if n != "_above") == _FLOATS
 
 
@@ -88,11 +88,11 @@ def _increment(out, op, T, plate, s, n):
 
 
 @numba.njit(**_NJIT)
-def _bring_back(before, after, above, tg, con, rate, rk, n):
+def _bring_back(t0, before, after, above, tg, con, rate, rk, n):
     """ContactRecord.prepare's reheats: the contacts an element rising above Tg brings
     back join the followed rows after the last (in the order of their ids, their interface
-    temperature of the step's start); False, nothing changed, where they would not fit
-    (the record's own code then makes room)."""
+    temperature of the step's start, at ``t0``); False, nothing changed, where they would
+    not fit (the record's own code then makes room)."""
     elem_ptr, of_element, formed_time, followed = con[0], con[1], con[2], con[3]
     count = 0  # (a contact between two risen elements counted twice: an upper bound)
     for j in range(n):
@@ -117,16 +117,16 @@ def _bring_back(before, after, above, tg, con, rate, rk, n):
                     count += 1
     back = np.sort(back[:count])
     first, second, weight, full, full_above, row_of = con[11]
-    peak, time_above, integral, rate_prev, log_rate_prev, tif = full
+    peak, time_above, integral, rate_prev, log_rate_prev, tif, t_heal = full
     rows = (con[4], con[5], con[6], row_of, con[7], con[8])
     for i in range(count):
         c, r = back[i], k + i
         fa, fb, w = first[c], second[c], weight[c]
         t_i = before[fb] + w * (before[fa] - before[fb])
         log_r = _log_rate(t_i, rate)
-        got = (peak[c], time_above[c], integral[c], full_above[c], log_r, t_i)
+        got = (peak[c], time_above[c], integral[c], full_above[c], log_r, t_i, t0)
         _put_row(r, c, fa, fb, w, got, rows)
-        tif[c], log_rate_prev[c], rate_prev[c] = t_i, log_r, con[4][3, r]
+        tif[c], log_rate_prev[c], rate_prev[c], t_heal[c] = t_i, log_r, con[4][3, r], t0
     rk[1] = k + count
     return True
 
@@ -134,13 +134,15 @@ def _bring_back(before, after, above, tg, con, rate, rk, n):
 @numba.njit(**_NJIT)
 def _put_row(r, c, fa, fb, w, got, rows):
     """Row ``r`` of the followed rows for contact ``c`` (ends ``fa, fb``, weight ``w``),
-    ``got`` its peak, time above, integral, above flag, ln rate and interface temperature
-    (FollowedRows._put_rows of one row; ``rows`` as :func:`_activate` takes them)."""
+    ``got`` its peak, time above, integral, above flag, ln rate, interface temperature and
+    the time its integral is taken to (FollowedRows._put_rows of one row; ``rows`` as
+    :func:`_activate` takes them)."""
     block, rows_above, rows_idx, row_of, p_ind, p_dat = rows
-    peak, time_above, integral, above, log_r, tif = got
+    peak, time_above, integral, above, log_r, tif, t_heal = got
     rows_idx[r], row_of[c] = c, r
     block[0, r], block[1, r], block[2, r] = peak, time_above, integral
     block[3, r], block[4, r], block[5, r] = math.exp(log_r), log_r, tif
+    block[6, r] = t_heal
     rows_above[r] = above
     p_ind[2 * r], p_ind[2 * r + 1] = fa, fb
     p_dat[2 * r], p_dat[2 * r + 1] = w, 1.0 - w
@@ -195,10 +197,12 @@ def _healing(t_a, r0, lr0, dt, rate):
 
 
 @numba.njit(**_NJIT)
-def _contact_step(t0, dt, after, con, thr, rate, h0, k):
-    """ContactRecord.step on its followed rows, nothing coming back."""
+def _contact_step(t0, dt, after, con, thr, rate, h0, k, heal):
+    """ContactRecord.step on its followed rows, nothing coming back (every healing row's
+    integral with ``heal``)."""
     rows_f, rows_above, rows_idx, p_ind, p_dat, last_below, ever_above = con[4:11]
-    peak, time_above, integral, rate_prev, log_rate_prev, tif = rows_f
+    peak, time_above, integral, rate_prev, log_rate_prev, tif, t_heal = rows_f
+    t_end = t0 + dt
     for r in range(k):
         t_a = 0.0
         t_a += p_dat[2 * r] * after[p_ind[2 * r]]
@@ -220,10 +224,11 @@ def _contact_step(t0, dt, after, con, thr, rate, h0, k):
                 time_above[r] += (1.0 - cross) * dt
                 last_below[c] = math.nan
                 ever_above[c] = True
-        if r >= h0:
-            log_r, r1, gain = _healing(t_a, rate_prev[r], log_rate_prev[r], dt, rate)
+        if r >= h0 and (heal or not (was and now)):
+            span = t_end - t_heal[r]
+            log_r, r1, gain = _healing(t_a, rate_prev[r], log_rate_prev[r], span, rate)
             integral[r] += gain
-            rate_prev[r], log_rate_prev[r] = r1, log_r
+            rate_prev[r], log_rate_prev[r], t_heal[r] = r1, log_r, t_end
         rows_above[r] = now
         tif[r] = t_a
 
@@ -321,10 +326,11 @@ def _element_step_q(t0, dt, before, mid, after, el, tg, tol, n):
 
 
 @numba.njit(**_NJIT)
-def _contact_step_q(t0, dt, mid, after, con, thr, rate, h0, k):
+def _contact_step_q(t0, dt, mid, after, con, thr, rate, h0, k, heal):
     """ContactRecord.step with ``mid`` (its _quadratic_rows), nothing coming back."""
     rows_f, rows_above, rows_idx, p_ind, p_dat, last_below, ever_above = con[4:11]
-    peak, time_above, integral, rate_prev, log_rate_prev, tif = rows_f
+    peak, time_above, integral, rate_prev, log_rate_prev, tif, t_heal = rows_f
+    t_end = t0 + dt
     for r in range(k):
         t_a = 0.0
         t_a += p_dat[2 * r] * after[p_ind[2 * r]]
@@ -349,10 +355,11 @@ def _contact_step_q(t0, dt, mid, after, con, thr, rate, h0, k):
                 ever_above[c] = True
         elif was:
             time_above[r] += dt
-        if r >= h0:
-            log_r, r1, gain = _healing(t_a, rate_prev[r], log_rate_prev[r], dt, rate)
+        if r >= h0 and (heal or not (was and now)):
+            span = t_end - t_heal[r]
+            log_r, r1, gain = _healing(t_a, rate_prev[r], log_rate_prev[r], span, rate)
             integral[r] += gain
-            rate_prev[r], log_rate_prev[r] = r1, log_r
+            rate_prev[r], log_rate_prev[r], t_heal[r] = r1, log_r, t_end
         rows_above[r] = now
         tif[r] = t_a
 
@@ -364,7 +371,8 @@ def _record_step_q(t0, dt, before, mid, after, n, flags, el, el_s, con, con_s, r
     _element_step_q(t0, dt, before, mid, after, el, tg, tol, n)
     if flags[1]:
         thr, lowest, shift, ra, rb = con_s
-        _contact_step_q(t0, dt, mid, after, con, thr, (lowest, shift, ra, rb), rows[0], rows[1])
+        rate = (lowest, shift, ra, rb)
+        _contact_step_q(t0, dt, mid, after, con, thr, rate, rows[0], rows[1], rows[3] != 0)
 
 
 @numba.njit(**_NJIT)
@@ -389,7 +397,8 @@ def _record_step(t0, dt, before, after, n, flags, el, el_s, con, con_s, rows):
     _element_step(t0, dt, before, after, el, tg, tol, n)
     if flags[1]:
         thr, lowest, shift, ra, rb = con_s
-        _contact_step(t0, dt, after, con, thr, (lowest, shift, ra, rb), rows[0], rows[1])
+        rate = (lowest, shift, ra, rb)
+        _contact_step(t0, dt, after, con, thr, rate, rows[0], rows[1], rows[3] != 0)
 
 
 @numba.njit(**_NJIT)
@@ -452,7 +461,7 @@ def _steps(i_start, m, offsets, plate, t_ref, op, T, n, scratch, stride, rec, rk
             if flags[1]:
                 rate = (rec[4][1], rec[4][2], rec[4][3], rec[4][4])
                 if not flags[2] or not _bring_back(
-                    rec_before, T, rec[1][2], rec[2][0], rec[3], rate, rec[5], n
+                    t0, rec_before, T, rec[1][2], rec[2][0], rec[3], rate, rec[5], n
                 ):
                     return i
             _record_step(t0, span, rec_before, T, n, *rec)
@@ -493,7 +502,7 @@ def _activate(a, b, T, time, el, tg, ends, c_arr, thr, rate, rows, k):
         cover[c] = T[fa]
         ever_above[c] = ever_above[c] or above
         followed[c] = True
-        got = (tif, time_above_full[c], integral_full[c], above, log_r, tif)
+        got = (tif, time_above_full[c], integral_full[c], above, log_r, tif, time)
         _put_row(k + q - second_ptr[a], c, fa, fb, w, got, rows)
 
 
@@ -529,13 +538,13 @@ def record_activate(
 _F, _I, _B = np.zeros(0), np.zeros(0, np.int64), np.zeros(0, bool)
 _U = np.zeros(0, np.uint64)
 _NO_EL = (_F, _F, _B, _F, _F)
-_NO_CON = (_I, _I, _F, _B, np.zeros((6, 0)), _B, _I, _U, _F, _F, _B)
-_NO_CON += ((_I, _I, _F, (_F,) * 6, _B, _I),)  # (what the reheats take)
+_NO_CON = (_I, _I, _F, _B, np.zeros((len(_FLOATS), 0)), _B, _I, _U, _F, _F, _B)
+_NO_CON += ((_I, _I, _F, (_F,) * len(_FLOATS), _B, _I),)  # (what the reheats take)
 
 
 def _no_rows() -> np.ndarray:
-    """``(h0, k, capacity)`` of a record without usable rows."""
-    return np.zeros(3, np.int64)
+    """``(h0, k, capacity, heal)`` of a record without usable rows."""
+    return np.array([0, 0, 0, 1], np.int64)
 
 
 def _record_args(record: ElementRecord | None) -> tuple | None:
@@ -578,7 +587,8 @@ def _record_args(record: ElementRecord | None) -> tuple | None:
         (c.first, c.second, c.weight, full, c._above, rows.row_of),
     )
     con_s = (c.threshold, *_rate_args(c.rate))
-    return ((True, True, True), el, el_s, con, con_s, np.array([c._h0, rows.k, rows.capacity]))
+    rows_now = np.array([c._h0, rows.k, rows.capacity, 1])  # (heal: every step's own)
+    return ((True, True, True), el, el_s, con, con_s, rows_now)
 
 
 def record_step(
@@ -596,12 +606,17 @@ def record_step(
         return False
     n = len(after)
     c = record.contacts
+    heal = True
     if c is not None:
-        c.prepare(before, after, _risen(after, record._above, record.tg, n))
+        heal = c.heal_due(t0 + dt)
+        c.prepare(t0, before, after, _risen(after, record._above, record.tg, n))
+    args = _record_args(record)
+    assert args is not None
+    args[5][3] = heal
     if mid is None:
-        _record_step(float(t0), float(dt), before, after, n, *_record_args(record))
+        _record_step(float(t0), float(dt), before, after, n, *args)
     else:
-        _record_step_q(float(t0), float(dt), before, mid, after, n, *_record_args(record))
+        _record_step_q(float(t0), float(dt), before, mid, after, n, *args)
     return True
 
 
@@ -906,7 +921,7 @@ def fast_set_rows(
 
 _NO_ENDS = (_I, np.zeros(1, np.int64), _I, _I, _F)
 _NO_C_ARR = (_F, _F, _B, _B, _B, _F, _F)
-_NO_ROWS = (np.zeros((6, 0)), _B, _I, _I, _U, _F)
+_NO_ROWS = (np.zeros((len(_FLOATS), 0)), _B, _I, _I, _U, _F)
 
 
 #: ContactRecord's kept arrays (records._KEPT) by kind, as _take_state takes them.

@@ -80,6 +80,11 @@ RING_WINDOW_LIMITS, RING_WINDOW_MAX = 37.5, 1.5
 #: (:class:`LocalRows`), where 99.9 % of their first residual is (docs/performance.md), if
 #: those and their neighbours are at most a third of the rows.
 LOCAL_RINGS = 4
+#: The whole record's rows above the bonding threshold take their healing integral every
+#: so many seconds (``ContactRecord.heal_span``; the sub-records' at every step): they
+#: change over seconds, and the rate's exponential mean over the span is exact for a rate
+#: exponential in time (docs/performance.md).
+HEAL_SPAN = 1.0
 
 
 class _Rows:
@@ -405,6 +410,8 @@ class _Multirate:
         self.prev_T = np.zeros(n)
         self.prev_quad: tuple | None = None  # the last macro step's slow quadratic
         self.t, self.h_ladder = 0.0, self.macro  # where the run is, the pauses' step
+        if self.record is not None and self.record.contacts is not None:
+            self.record.contacts.heal_span = HEAL_SPAN
         big = n >= self.params.compiled_min_elements
         self.compiled = load_compiled(self.record) if big else None
         self.loops = implicit_loops(self.compiled is not None)
