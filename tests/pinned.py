@@ -23,7 +23,10 @@ elements by up to 0.6 mK, bond times by up to 0.6 ms, a reheat peak of the Bambu
 sample by 0.06 K, an element whose rise after cooling is within ``REHEAT_TOLERANCE`` of
 counting as a reheat; and when multirate's whole record took its rows' healing every
 ``HEAL_SPAN`` second: the multirate cases' healing by up to 8e-4, the Bambu Studio sample's
-worst against Euler at 0.5 ms unchanged at 0.0026, the other cases' by rounding)."""
+worst against Euler at 0.5 ms unchanged at 0.0026, the other cases' by rounding; and
+when the cooldown's steps while tracking Tg grew past 1 s where their error allows
+(``TRACKING_TOLERANCE``): the Cura cylinder's frames by up to 2.4 mK, its bond times by up
+to 2.3 ms)."""
 
 from __future__ import annotations
 

@@ -121,6 +121,43 @@ def test_implicit_cooldown_error_at_long_steps():
     assert implicit_cooldown_error(1.0)[0] < 0.06
 
 
+def test_cooldown_tracking_steps_grow_only_where_their_error_allows(monkeypatch):
+    """While anything is above Tg the cooldown's steps stay at TRACKING_MAX_STEP unless a
+    step's error (its trapezoidal stage against its cubic), grown as the step's cube, is
+    within TRACKING_TOLERANCE: then they double, at most, as long as it stays so. On a
+    1,440-element block at 1e-3 K: fewer steps, some of 4 s, frames and bond times within
+    a hundredth of the 1 s steps', the energy balance closed."""
+    from gcode_dem.stepping import cooldown
+
+    cap, tol = cooldown.Cooldown._cap_after, cooldown.TRACKING_TOLERANCE
+    assert cap(None, 1.0, 2 * tol) == 1.0  # over the tolerance: 1 s
+    assert cap(None, 1.0, tol / 8) == 2.0  # twice as long: 8 times the error
+    assert cap(None, 1.0, 1e-12) == 2.0  # never more than twice the last step
+    assert cap(None, 4.0, tol) == 4.0 and cap(None, 4.0, tol / 8) == 8.0
+    tracking: list[float] = []
+    inner = cooldown.Cooldown._step
+
+    def step(self, t, h, recurs):  # noqa: ANN001, ANN202
+        if self.observers.record.tracking_tg:
+            tracking.append(h)
+        return inner(self, t, h, recurs)
+
+    monkeypatch.setattr(cooldown.Cooldown, "_step", step)
+    tp, runs, counts = gd.rectangle(10, 12, 12), [], []
+    for tolerance in (0.0, 1e-3):
+        monkeypatch.setattr(cooldown, "TRACKING_TOLERANCE", tolerance)
+        tracking.clear()
+        runs.append(gd.simulate(tp))
+        counts.append((len(tracking), max(tracking)))
+    assert counts[0][1] == cooldown.TRACKING_MAX_STEP and counts[1][1] == 4.0, counts
+    assert counts[1][0] < 0.8 * counts[0][0], counts
+    fixed, grown = runs
+    assert np.nanmax(np.abs(grown.temperature.values - fixed.temperature.values)) < 0.02
+    bonds = np.abs(grown.contact_bond_time.values - fixed.contact_bond_time.values)
+    assert np.nanmax(bonds) < 0.02
+    assert abs(grown.attrs["energy_balance_relative_error"]) < 1e-9
+
+
 def test_radiation_cools_faster_and_balances_energy():
     plain = gd.run_model(single_element_model(dt=1e-4, convection_coefficient=0.0))
     hot = gd.run_model(single_element_model(dt=1e-4, convection_coefficient=0.0, radiation=True))

@@ -26,6 +26,10 @@ COOLDOWN_STEP_FRACTION = 0.2
 #: Longest step while anything is above Tg, s: a slow crossing (0.6 K/s near the plate
 #: temperature) moves by 0.1 s per 0.06 K, so crossings need shorter steps than temperatures.
 TRACKING_MAX_STEP = 1.0
+#: ... unless the steps' error is this small, K (the largest difference between a step's
+#: trapezoidal stage and its cubic there): then twice, four times ... as long, while it
+#: stays below (a part's core cools over minutes; a small part's crossings keep 1 s).
+TRACKING_TOLERANCE = 1e-4
 #: The records follow each step's cubic in this many pieces, each on the quadratic through
 #: its ends and middle (the crossings where multirate's macro steps locate them): 2 put the
 #: bond times as near the fine references as 4 chords did, or nearer, on the accuracy
@@ -63,6 +67,7 @@ class Cooldown:
         self._cp: np.ndarray | None = None  # with a cp table: the cp the capacities hold
         self._k: np.ndarray | None = None  # with a k table: the k the conductances hold
         self._links: tuple | None = None  # (K, diag) at ``_k``
+        self._tracking_cap = TRACKING_MAX_STEP
         self.loops = implicit_loops(problem.n >= problem.params.compiled_min_elements)
 
     def _capacity(self, T: np.ndarray) -> np.ndarray:
@@ -84,8 +89,18 @@ class Cooldown:
         age = t - self.problem.schedule.print_end
         longest = min(p.cooldown_max_step, COOLDOWN_STEP_FRACTION * age)
         if record is not None and record.tracking_tg:
-            longest = min(longest, TRACKING_MAX_STEP)
+            longest = min(longest, self._tracking_cap)
         return longest
+
+    def _cap_after(self, h: float, error: float) -> float:
+        """The longest step while tracking after a step ``h`` whose error was ``error``:
+        TRACKING_MAX_STEP times the largest power of 2 whose step's error (growing as its
+        cube) stays within TRACKING_TOLERANCE, at most twice ``h`` (steps recur: the
+        direct solvers keep their factorisations)."""
+        cap = TRACKING_MAX_STEP
+        while 2 * cap <= 2 * h and error * (2 * cap / h) ** 3 <= TRACKING_TOLERANCE:
+            cap *= 2
+        return cap
 
     def _conduction(self, T: np.ndarray) -> tuple:
         """``(K, diag)`` of this step: the network's, or with a k table the conductances at
@@ -122,7 +137,7 @@ class Cooldown:
         return self
 
     _RUN_STATE = ("t_start", "t", "h_target", "k_frame", "lost_air", "from_plate", "_prev", "_cp")
-    _RUN_STATE += ("_k",)
+    _RUN_STATE += ("_k", "_tracking_cap")
 
     def snapshot(self) -> dict:
         return {name: getattr(self, name) for name in self._RUN_STATE}
@@ -209,6 +224,7 @@ class Cooldown:
         if record is not None:
             record.maybe_stop(T, tp0, t_amb)
             if tracking:
+                self._tracking_cap = self._cap_after(h, float(np.max(np.abs(curve(g) - x_mid))))
                 # crossings of Tg located on the curve, not on a chord of the step
                 pieces = np.linspace(0.0, h, 2 * RECORD_PIECES + 1)
                 at = [curve(s) for s in pieces]  # (each piece's end is the next's start)
