@@ -709,10 +709,9 @@ class ContactRecord:
     def _heal_rows(self, rows: slice | np.ndarray, t_a: np.ndarray, t_end: float) -> None:
         """The integral of followed ``rows`` (interface temperatures ``t_a``) to ``t_end``."""
         a = self._rows.arr
-        log_r, r = self.rate.with_log(t_a)
-        span = t_end - a["_t_heal"][rows]
-        mean = log_mean(a["_rate_prev"][rows], r, a["_log_rate_prev"][rows], log_r)
-        a["integral"][rows] += span * mean
+        since = (a[name][rows] for name in ("_t_heal", "_rate_prev", "_log_rate_prev"))
+        gain, r, log_r = _healing_since(self.rate, t_a, t_end, *since)
+        a["integral"][rows] += gain
         a["_rate_prev"][rows], a["_log_rate_prev"][rows] = r, log_r
         a["_t_heal"][rows] = t_end
 
@@ -845,8 +844,22 @@ class ContactRecord:
         ids = np.flatnonzero(self._followed & self._above & (self._t_heal < self._t_end))
         if not len(ids):
             return self.integral
-        log_r, r = self.rate.with_log(self._tif[ids])
-        span = self._t_end - self._t_heal[ids]
+        since = (self._t_heal[ids], self._rate_prev[ids], self._log_rate_prev[ids])
         out = self.integral.copy()
-        out[ids] += span * log_mean(self._rate_prev[ids], r, self._log_rate_prev[ids], log_r)
+        out[ids] += _healing_since(self.rate, self._tif[ids], self._t_end, *since)[0]
         return out
+
+
+def _healing_since(
+    rate: HealingRate,
+    t_if: np.ndarray,
+    t_end: float,
+    t_heal: np.ndarray,
+    rate_prev: np.ndarray,
+    log_rate_prev: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The healing integral's gain from ``t_heal`` to ``t_end`` (the rate's logarithmic
+    mean from ``rate_prev`` to its value at the interface temperatures ``t_if``), and that
+    rate with its log."""
+    log_r, r = rate.with_log(t_if)
+    return (t_end - t_heal) * log_mean(rate_prev, r, log_rate_prev, log_r), r, log_r

@@ -129,11 +129,11 @@ def test_cooldown_tracking_steps_grow_only_where_their_error_allows(monkeypatch)
     a hundredth of the 1 s steps', the energy balance closed."""
     from gcode_dem.stepping import cooldown
 
-    cap, tol = cooldown.Cooldown._cap_after, cooldown.TRACKING_TOLERANCE
-    assert cap(None, 1.0, 2 * tol) == 1.0  # over the tolerance: 1 s
-    assert cap(None, 1.0, tol / 8) == 2.0  # twice as long: 8 times the error
-    assert cap(None, 1.0, 1e-12) == 2.0  # never more than twice the last step
-    assert cap(None, 4.0, tol) == 4.0 and cap(None, 4.0, tol / 8) == 8.0
+    cap, tol = cooldown._cap_after, cooldown.TRACKING_TOLERANCE
+    assert cap(1.0, 2 * tol) == 1.0  # over the tolerance: 1 s
+    assert cap(1.0, tol / 8) == 2.0  # twice as long: 8 times the error
+    assert cap(1.0, 1e-12) == 2.0  # never more than twice the last step
+    assert cap(4.0, tol) == 4.0 and cap(4.0, tol / 8) == 8.0
     tracking: list[float] = []
     inner = cooldown.Cooldown._step
 

@@ -56,6 +56,17 @@ class _Hermite:
         return h00 * self.x0 + h10 * self.r0 + h01 * self.x1 + h11 * self.r1
 
 
+def _cap_after(h: float, error: float) -> float:
+    """The longest step while tracking after a step ``h`` whose error was ``error``:
+    TRACKING_MAX_STEP times the largest power of 2 whose step's error (growing as its
+    cube) stays within TRACKING_TOLERANCE, at most twice ``h`` (steps recur: the
+    direct solvers keep their factorisations)."""
+    cap = TRACKING_MAX_STEP
+    while cap <= h and error * (2 * cap / h) ** 3 <= TRACKING_TOLERANCE:
+        cap *= 2
+    return cap
+
+
 class Cooldown:
     """Steps every element of ``state`` from ``t_start`` to the schedule's end (its frame
     at ``t_start``, if any, is the caller's); ``h_first`` is the first step, s."""
@@ -91,16 +102,6 @@ class Cooldown:
         if record is not None and record.tracking_tg:
             longest = min(longest, self._tracking_cap)
         return longest
-
-    def _cap_after(self, h: float, error: float) -> float:
-        """The longest step while tracking after a step ``h`` whose error was ``error``:
-        TRACKING_MAX_STEP times the largest power of 2 whose step's error (growing as its
-        cube) stays within TRACKING_TOLERANCE, at most twice ``h`` (steps recur: the
-        direct solvers keep their factorisations)."""
-        cap = TRACKING_MAX_STEP
-        while 2 * cap <= 2 * h and error * (2 * cap / h) ** 3 <= TRACKING_TOLERANCE:
-            cap *= 2
-        return cap
 
     def _conduction(self, T: np.ndarray) -> tuple:
         """``(K, diag)`` of this step: the network's, or with a k table the conductances at
@@ -224,7 +225,7 @@ class Cooldown:
         if record is not None:
             record.maybe_stop(T, tp0, t_amb)
             if tracking:
-                self._tracking_cap = self._cap_after(h, float(np.max(np.abs(curve(g) - x_mid))))
+                self._tracking_cap = _cap_after(h, float(np.max(np.abs(curve(g) - x_mid))))
                 # crossings of Tg located on the curve, not on a chord of the step
                 pieces = np.linspace(0.0, h, 2 * RECORD_PIECES + 1)
                 at = [curve(s) for s in pieces]  # (each piece's end is the next's start)
