@@ -26,7 +26,10 @@ counting as a reheat; and when multirate's whole record took its rows' healing e
 worst against Euler at 0.5 ms unchanged at 0.0026, the other cases' by rounding; and
 when the cooldown's steps while tracking Tg grew past 1 s where their error allows
 (``TRACKING_TOLERANCE``): the Cura cylinder's frames by up to 2.4 mK, its bond times by up
-to 2.3 ms)."""
+to 2.3 ms; and when multirate's macro steps went in pairs sharing one fast set, the whole
+record stepped once a pair (``PAIRED_STEPS``): the multirate cases' frames by up to 0.9 mK,
+bond times by up to 0.04 s, healing by up to 7e-4, reheat peaks by up to 27 K, the Prusa
+sample's 26.75 K off Euler at 0.5 ms now 0.053 K, its bond times 0.012 -> 0.042 s off)."""
 
 from __future__ import annotations
 

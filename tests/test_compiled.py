@@ -98,7 +98,7 @@ def test_compiled_fast_set_gives_numpys_results(passes, brought_back):
     contacts back (in the compiled loop too, the rows having room), the rebuilds of the
     followed rows left to the records' own code, and the rest compiled, a macro step's
     fast set in one pass."""
-    tp = gd.rectangle(6, 8, 8)
+    tp = gd.rectangle(6, 9, 9)
     runs = []
     for limit in (NEVER, ALWAYS):
         brought_back.append(0)
@@ -468,7 +468,7 @@ def test_compiled_take_put_and_rebuild_are_numpys_to_the_bit(monkeypatch):
     monkeypatch.setattr(ContactRecord, "take", checked_take)
     monkeypatch.setattr(ContactRecord, "put", checked_put)
     monkeypatch.setattr(ContactRecord, "_rebuild", checked_rebuild)
-    gd.simulate(gd.rectangle(6, 10, 12), gd.Parameters(method="multirate", compiled_min_elements=0))
+    gd.simulate(gd.rectangle(7, 10, 12), gd.Parameters(method="multirate", compiled_min_elements=0))
     assert seen["take"] == seen["put"] > 30 and seen["rows"] > 20 and seen["left"] > 0, seen
     assert seen["rebuild"] > seen["take"] and seen["dropped"] > 0, seen
 

@@ -162,3 +162,39 @@ def test_unique_sorted_is_np_unique(values):
     got = unique_sorted(values)
     assert got.dtype == values.dtype
     assert np.array_equal(got, np.unique(values))
+
+
+def test_paired_macro_steps_share_the_fast_set_and_keep_the_accuracy(monkeypatch):
+    """Two full macro steps go in a pair with one fast set, one take and put of its record
+    and one whole-record step on the quadratic through the pair's three boundaries: fewer
+    takes, the energy balance closed, and against the paper-grade reference the same
+    errors as macro steps one at a time (frames, bond times, healing)."""
+    from gcode_dem.records import ElementRecord
+    from gcode_dem.stepping import multirate
+
+    takes = [0]
+    take = ElementRecord.take
+
+    def counted(self, index):  # noqa: ANN001, ANN202
+        takes[0] += 1
+        return take(self, index)
+
+    monkeypatch.setattr(ElementRecord, "take", counted)
+    tp = gd.rectangle(6, 10, 12)
+    runs, counts = {}, {}
+    for paired in (False, True):
+        monkeypatch.setattr(multirate, "PAIRED_STEPS", paired)
+        takes[0] = 0
+        runs[paired] = gd.simulate(tp, gd.Parameters(method="multirate"))
+        counts[paired] = takes[0]
+        assert runs[paired].attrs["energy_balance_relative_error"] < 1e-10
+    assert counts[True] < 0.8 * counts[False], counts
+    ref = gd.simulate(tp, gd.Parameters(method="heun+trbdf2"))
+    slack = {"temperature": 0.01, "contact_bond_time": 0.005, "contact_healing": 0.001}
+    for name, extra in slack.items():
+        alone, paired = (
+            np.nanmax(np.abs(runs[p][name].values - ref[name].values)) for p in (False, True)
+        )
+        assert paired <= alone + extra, (name, paired, alone)
+    # (one pair apart, the frames differ: not the same run)
+    assert np.nanmax(np.abs(runs[True].temperature.values - runs[False].temperature.values)) > 0

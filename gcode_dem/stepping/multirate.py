@@ -24,6 +24,12 @@ the size of the part. Method ``"multirate"`` cuts the print into macro steps of
    elements of those contacts ("refluxing", as in adaptive mesh refinement, Berger &
    Colella 1989), so the exchange is exactly conservative.
 
+Where two full macro steps fit before the next hard time they go in a pair that shares F
+(built for the depositions of both): its record is taken once and put back once, and the
+record of the whole part (:class:`gcode_dem.records.ElementRecord`) steps once over the
+pair, on the quadratic through the temperatures at its three macro-step boundaries, which
+are the solver's own values (``PAIRED_STEPS``).
+
 Frames inside a macro step show F as stepped and S on its quadratic. Cost: F is a few
 hundred to a few thousand elements whatever the size of the part, and S takes a few dozen
 sparse products per macro step, so the work grows linearly with the number of elements
@@ -85,6 +91,11 @@ LOCAL_RINGS = 4
 #: change over seconds, and the rate's exponential mean over the span is exact for a rate
 #: exponential in time (docs/performance.md).
 HEAL_SPAN = 1.0
+#: Macro steps go in pairs that share one fast set (one build, one take and put of its
+#: sub-record, one step of the whole record on the quadratic through the three macro-step
+#: boundaries) where two full macro steps fit before the next hard time
+#: (docs/performance.md).
+PAIRED_STEPS = True
 
 
 class _Rows:
@@ -248,14 +259,19 @@ class _FastSet:
             o.local,
             o.scratch,
         )
-        self.m = m = len(self.index)
+        self.m = len(self.index)
         self.k_ff = (data, indices, indptr)
         self.heun = heun_steps if o.compiled is None else o.compiled.from_csr(indptr, indices, data)
         self.fast_pass = getattr(self.heun, "fast_pass", None)
         # (the contacts to the slow set: all formed by t0)
         self.fs_row, self.fs_col, self.fs_val = across
-        index = self.index
-        self.n_old = int(np.searchsorted(index, na0))  # already deposited
+        self.w_end = o.inv_c[self.index]
+        self._start_values()
+
+    def _start_values(self) -> None:
+        """What a macro step's run starts from: the set's values now, those deposited."""
+        o, index, m = self.owner, self.index, self.m
+        self.n_old = int(np.searchsorted(index, o.st.na))  # already deposited
         self.start = {
             "T": o.st.T[index],
             "w": np.where(np.arange(m) < self.n_old, o.inv_c[index], 0.0),
@@ -263,9 +279,14 @@ class _FastSet:
             "gp": o.st.gp[index],
             "air": o.st.hA[index] * o.st.n_open[index],
         }
-        self.w_end = o.inv_c[index]
         self.events: list[tuple[float, slice, np.ndarray, np.ndarray, np.ndarray]] = []
         self.flat_events: tuple[np.ndarray, ...] | None = None  # (compiled: as it takes them)
+
+    def next_step(self) -> None:
+        """The same set for the next macro step of a pair (its slow neighbours are the
+        same: every element deposited in the pair is in it)."""
+        self._start_values()
+        self.owner.local[self.index] = np.arange(self.m)  # (as fast_set_rows leaves it)
 
     @functools.cached_property
     def add_ff(self) -> Callable[[np.ndarray, np.ndarray], None]:
@@ -582,7 +603,15 @@ class _Multirate:
             curvature[:k] = np.where(slow, b, 0.0)
         return rate, curvature
 
-    def macro_step(self, t0: float, t1: float, first_recent: int, n_next: int) -> None:
+    def macro_step(
+        self,
+        t0: float,
+        t1: float,
+        first_recent: int,
+        n_next: int,
+        t2: float | None = None,
+        at_t0: np.ndarray | None = None,
+    ) -> tuple[float, np.ndarray | None]:
         """Fast set by explicit steps and slow set by TR-BDF2, coupled, then refluxing.
 
         The fast set sees the slow one along a predicted trajectory (:meth:`_prediction`)
@@ -591,11 +620,50 @@ class _Multirate:
         values) and the slow set solved again. (One pass along a secant was up to 1.8 K off
         at 0.5 s macro steps; along the continued quadratic at 0.25 s it is within 0.3 K,
         as two passes at 0.35 s: docs/performance.md.)
+
+        With ``t2`` a second macro step ``[t1, t2]`` follows with the same fast set (built
+        for both: ``n_next`` is the pair's), and the fast set's sub-record is taken and put
+        back and the whole record stepped once for the pair, on the quadratic through the
+        temperatures at ``t0``, ``t1`` and ``t2`` (``at_t0``: all of them at ``t0``, as the
+        prediction of the second step takes them). Returns the last step's start and the
+        temperatures then (the next prediction's), None for the caller's own.
         """
         T, na0 = self.st.T, self.st.na
-        h = t1 - t0
         first_ringed = int(np.searchsorted(self.dep_time, t0 - self.ring_window, side="left"))
         fs = _FastSet(self, first_recent, n_next, first_ringed)
+        sub, start = self._coupled_step(fs, t0, t1, None)
+        last: tuple[float, np.ndarray | None] = (t0, None)
+        mid = None
+        if t2 is not None:
+            assert at_t0 is not None
+            self.prev_t, self.prev_T = t0, at_t0
+            last = (t1, T.copy())
+            self._pair_middle(t1)
+            fs.next_step()
+            mid = self._coupled_step(fs, t1, t2, sub)[1][:na0]
+        if self.record is not None and sub is not None:
+            # crossings on the slow elements' quadratic and the fast ones' chord (their
+            # contacts among themselves are the sub-record's); over a pair, on the
+            # quadratic through its three macro-step boundaries
+            h = (t1 if t2 is None else t2) - t0
+            if mid is None:
+                a, b, _, _ = self.prev_quad
+                fast = fs.index[: fs.n_old]
+                mid = self.along(start, a, b, 0.5 * h)
+                mid[fast] = 0.5 * (start[fast] + T[fast])
+            printing = t0 < self.schedule.print_end
+            self.record.step(t0, h, start, T[:na0], printing=printing, mid=mid)
+            self.record.put(fs.index, sub)
+        return last
+
+    def _coupled_step(
+        self, fs: _FastSet, t0: float, t1: float, sub: ElementRecord | None
+    ) -> tuple[ElementRecord | None, np.ndarray]:
+        """One macro step of the fast set ``fs`` and the slow set (see :meth:`macro_step`);
+        returns the sub-record (taken here if ``sub`` is None) and the temperatures of
+        the elements deposited at ``t0``, then."""
+        T, na0 = self.st.T, self.st.na
+        h = t1 - t0
         if self.observers.macro_step is not None:
             self.observers.macro_step(fs.m, na0)
         slow = np.ones(na0, bool)
@@ -605,7 +673,8 @@ class _Multirate:
         rate, curvature = self._prediction(at_t0, t0)
         fs.record_events(t0, t1)  # deposit this step's elements (global state)
         solver = self.cg_solver(na0, slow, np.bincount(fs.fs_col, fs.fs_val, minlength=na0))
-        sub = self.record.take(fs.index) if self.record is not None else None
+        if sub is None and self.record is not None:
+            sub = self.record.take(fs.index)
         energy0 = (self.st.lost_air, self.st.from_plate)
         # first guesses of the slow solves: the predicted trajectory at the two stages
         g = TRBDF2_GAMMA * h
@@ -645,16 +714,22 @@ class _Multirate:
             self.sink.write(float(tau), shown, self.plate(float(tau)))
         T[:na0] = x_end  # (the fast rows, held in the solves, overwritten next)
         T[fs.index] = tf
-        if self.record is not None and sub is not None:
-            # crossings on the slow elements' quadratic (the fast ones' chord: their
-            # contacts among themselves are the sub-record's)
-            s_, fast = 0.5 * h, fs.index[: fs.n_old]
-            mid = self.along(at_t0, a, b, s_)
-            mid[fast] = 0.5 * (at_t0[fast] + T[fast])
-            printing = t0 < self.schedule.print_end
-            self.record.step(t0, h, at_t0, T[:na0], printing=printing, mid=mid)
-            self.record.put(fs.index, sub)
         self.st.steps += run.steps + 1
+        return sub, at_t0
+
+    def _pair_middle(self, t: float) -> None:
+        """What the driver does between two macro steps, at ``t`` inside a pair: the frame
+        (the elements deposited at ``t`` shown at their deposition temperature, as the
+        driver deposits them first) and the progress; no safe point (the sub-record is out)."""
+        eps, times = EVENT_RESOLUTION, self.schedule.output_times
+        k = int(np.searchsorted(times, t - eps))
+        if k < len(times) and abs(times[k] - t) <= eps:
+            shown = self.st.shown()
+            b = int(np.searchsorted(self.dep_time, t + eps, side="right"))
+            shown[self.st.na : b] = self.dep_temp[self.st.na : b]
+            self.sink.write(float(t), shown, self.plate(t))
+        if self.observers.progress is not None:
+            self.observers.progress(t)
 
     # ------------------------------------------------------------------ driver
     def write_frame(self, t: float) -> None:
@@ -693,8 +768,14 @@ class _Multirate:
                 t1 = next_hard if remaining <= macro + eps else t + 0.5 * remaining
             n_next = int(np.searchsorted(self.dep_time, t1 - eps, side="left"))
             at_t = st.T.copy()
+            t_end = t1
             if n_next > first_recent:
-                self.macro_step(t, t1, first_recent, n_next)
+                t2, n_pair = self._pair_end(t, t1, next_hard, n_next)
+                if t2 is not None:
+                    n_next, t_end = n_pair, t2
+                t_last, at_last = self.macro_step(t, t1, first_recent, n_next, t2, at_t)
+                if at_last is not None:
+                    t, at_t = t_last, at_last
                 self.h_ladder = macro
             elif st.na == self.n and t >= sched.print_end:
                 # nothing fast any more and the network fixed: growing steps to the end
@@ -710,8 +791,26 @@ class _Multirate:
                 self.whole_step(t, t1 - t)
                 if grow:
                     self.h_ladder = min(IMPLICIT_GROWTH * h_ladder, ladder_cap)
+                t_end = t1
             self.prev_t, self.prev_T = t, at_t
-            self.t = t1
+            self.t = t_end
+
+    def _pair_end(
+        self, t: float, t1: float, next_hard: float, n_next: int
+    ) -> tuple[float | None, int]:
+        """The end of a second macro step that shares the fast set of ``[t, t1]``, and the
+        elements deposited by then, if there is one (None): two full macro steps, before
+        the next hard time (the driver would not shorten the second), both printing with
+        something fast (``PAIRED_STEPS``)."""
+        macro, eps = self.macro, EVENT_RESOLUTION
+        if not PAIRED_STEPS or t1 != t + macro or t + 2.5 * macro >= next_hard:
+            return None, n_next
+        t2 = t1 + macro
+        if t2 > self.schedule.print_end - eps:
+            return None, n_next
+        first_recent = int(np.searchsorted(self.dep_time, t1 - self.hot_window, side="left"))
+        n_pair = int(np.searchsorted(self.dep_time, t2 - eps, side="left"))
+        return (t2, n_pair) if n_pair > first_recent else (None, n_next)
 
     _RUN_STATE = ("t", "h_ladder", "prev_t", "prev_T", "prev_quad")
 
