@@ -27,9 +27,10 @@ worst against Euler at 0.5 ms unchanged at 0.0026, the other cases' by rounding;
 when the cooldown's steps while tracking Tg grew past 1 s where their error allows
 (``TRACKING_TOLERANCE``): the Cura cylinder's frames by up to 2.4 mK, its bond times by up
 to 2.3 ms; and when multirate's macro steps went in pairs sharing one fast set, the whole
-record stepped once a pair (``PAIRED_STEPS``): the multirate cases' frames by up to 0.9 mK,
-bond times by up to 0.04 s, healing by up to 7e-4, reheat peaks by up to 27 K, the Prusa
-sample's 26.75 K off Euler at 0.5 ms now 0.053 K, its bond times 0.012 -> 0.042 s off)."""
+record stepped once a pair (``PAIRED_STEPS``): the multirate cases' bond times by up to
+0.04 s, healing by up to 7e-4, reheat peaks by up to 27 K; against Euler at 0.5 ms the Prusa
+sample's frames 0.221 -> 0.226 K off, its reheat peaks 26.75 -> 0.053 K, its bond times
+0.012 -> 0.042 s, the Bambu Studio sample's healing 0.0026 as before)."""
 
 from __future__ import annotations
 
