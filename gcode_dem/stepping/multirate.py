@@ -719,24 +719,24 @@ class _Multirate:
 
     def _pair_middle(self, t: float) -> None:
         """What the driver does between two macro steps, at ``t`` inside a pair: the frame
-        (the elements deposited at ``t`` shown at their deposition temperature, as the
-        driver deposits them first) and the progress; no safe point (the sub-record is out)."""
-        eps, times = EVENT_RESOLUTION, self.schedule.output_times
-        k = int(np.searchsorted(times, t - eps))
-        if k < len(times) and abs(times[k] - t) <= eps:
-            shown = self.st.shown()
-            b = int(np.searchsorted(self.dep_time, t + eps, side="right"))
-            shown[self.st.na : b] = self.dep_temp[self.st.na : b]
-            self.sink.write(float(t), shown, self.plate(t))
+        and the progress; no safe point (the sub-record is out)."""
+        self.write_frame(t, inside_pair=True)
         if self.observers.progress is not None:
             self.observers.progress(t)
 
     # ------------------------------------------------------------------ driver
-    def write_frame(self, t: float) -> None:
-        times = self.schedule.output_times
-        k = int(np.searchsorted(times, t - EVENT_RESOLUTION))
-        if k < len(times) and abs(times[k] - t) <= EVENT_RESOLUTION:
-            self.sink.write(float(t), self.st.shown(), self.plate(t))
+    def write_frame(self, t: float, inside_pair: bool = False) -> None:
+        """The frame at ``t`` if one is due (``inside_pair``: the elements deposited at
+        ``t`` are not yet, and shown at their deposition temperature, as the driver shows
+        them having deposited them)."""
+        eps, times = EVENT_RESOLUTION, self.schedule.output_times
+        k = int(np.searchsorted(times, t - eps))
+        if k < len(times) and abs(times[k] - t) <= eps:
+            shown = self.st.shown()
+            if inside_pair:
+                b = int(np.searchsorted(self.dep_time, t + eps, side="right"))
+                shown[self.st.na : b] = self.dep_temp[self.st.na : b]
+            self.sink.write(float(t), shown, self.plate(t))
 
     def run(self) -> Handover | None:
         eps, p, sched, st = EVENT_RESOLUTION, self.params, self.schedule, self.st
