@@ -807,6 +807,10 @@ class _Multirate:
             return None, n_next
         t2 = t1 + macro
         if t2 > self.schedule.print_end - eps:
+            # after the print the fast set only shrinks, and a pair holds its first step's
+            # set: elements leave it in batches of two steps, and the just-slow ones' frames
+            # (the exposed top, 4.5 s old) were 0.30 K off the fine reference instead of
+            # 0.15 K (tests/test_multirate.py's paired test; docs/performance.md)
             return None, n_next
         first_recent = int(np.searchsorted(self.dep_time, t1 - self.hot_window, side="left"))
         n_pair = int(np.searchsorted(self.dep_time, t2 - eps, side="left"))
