@@ -570,7 +570,8 @@ class _Multirate:
         self.prev_quad = None  # (the next macro step does not continue this one's curve)
         slow = np.ones(na, bool)
         solve = self.cg_solver(na, slow)
-        before = self.st.T[:na].copy()
+        self.prev_t, self.prev_T = t0, self.st.T.copy()
+        before = self.prev_T[:na]
         x_mid, x_end = self.slow_step(t0, h, slow, solve, self.flux(na, t0))
         self.st.T[:na] = x_end
         if self.record is not None:
@@ -610,8 +611,7 @@ class _Multirate:
         first_recent: int,
         n_next: int,
         t2: float | None = None,
-        at_t0: np.ndarray | None = None,
-    ) -> tuple[float, np.ndarray | None]:
+    ) -> None:
         """Fast set by explicit steps and slow set by TR-BDF2, coupled, then refluxing.
 
         The fast set sees the slow one along a predicted trajectory (:meth:`_prediction`)
@@ -624,20 +624,14 @@ class _Multirate:
         With ``t2`` a second macro step ``[t1, t2]`` follows with the same fast set (built
         for both: ``n_next`` is the pair's), and the fast set's sub-record is taken and put
         back and the whole record stepped once for the pair, on the quadratic through the
-        temperatures at ``t0``, ``t1`` and ``t2`` (``at_t0``: all of them at ``t0``, as the
-        prediction of the second step takes them). Returns the last step's start and the
-        temperatures then (the next prediction's), None for the caller's own.
+        temperatures at ``t0``, ``t1`` and ``t2``.
         """
         T, na0 = self.st.T, self.st.na
         first_ringed = int(np.searchsorted(self.dep_time, t0 - self.ring_window, side="left"))
         fs = _FastSet(self, first_recent, n_next, first_ringed)
         sub, start = self._coupled_step(fs, t0, t1, None)
-        last: tuple[float, np.ndarray | None] = (t0, None)
         mid = None
         if t2 is not None:
-            assert at_t0 is not None
-            self.prev_t, self.prev_T = t0, at_t0
-            last = (t1, T.copy())
             self._pair_middle(t1)
             fs.next_step()
             mid = self._coupled_step(fs, t1, t2, sub)[1][:na0]
@@ -654,14 +648,14 @@ class _Multirate:
             printing = t0 < self.schedule.print_end
             self.record.step(t0, h, start, T[:na0], printing=printing, mid=mid)
             self.record.put(fs.index, sub)
-        return last
 
     def _coupled_step(
         self, fs: _FastSet, t0: float, t1: float, sub: ElementRecord | None
     ) -> tuple[ElementRecord | None, np.ndarray]:
         """One macro step of the fast set ``fs`` and the slow set (see :meth:`macro_step`);
         returns the sub-record (taken here if ``sub`` is None) and the temperatures of
-        the elements deposited at ``t0``, then."""
+        the elements deposited at ``t0``, then (the next step's prediction starts from
+        them: ``prev_t``, ``prev_T``)."""
         T, na0 = self.st.T, self.st.na
         h = t1 - t0
         if self.observers.macro_step is not None:
@@ -669,7 +663,8 @@ class _Multirate:
         slow = np.ones(na0, bool)
         slow[fs.index[: fs.n_old]] = False
         flux0 = self.flux(na0, t0)
-        at_t0 = T[:na0].copy()
+        before = T.copy()
+        at_t0 = before[:na0]
         rate, curvature = self._prediction(at_t0, t0)
         fs.record_events(t0, t1)  # deposit this step's elements (global state)
         solver = self.cg_solver(na0, slow, np.bincount(fs.fs_col, fs.fs_val, minlength=na0))
@@ -715,6 +710,7 @@ class _Multirate:
         T[:na0] = x_end  # (the fast rows, held in the solves, overwritten next)
         T[fs.index] = tf
         self.st.steps += run.steps + 1
+        self.prev_t, self.prev_T = t0, before
         return sub, at_t0
 
     def _pair_middle(self, t: float) -> None:
@@ -767,15 +763,12 @@ class _Multirate:
                 remaining = next_hard - t
                 t1 = next_hard if remaining <= macro + eps else t + 0.5 * remaining
             n_next = int(np.searchsorted(self.dep_time, t1 - eps, side="left"))
-            at_t = st.T.copy()
             t_end = t1
             if n_next > first_recent:
                 t2, n_pair = self._pair_end(t, t1, next_hard, n_next)
                 if t2 is not None:
                     n_next, t_end = n_pair, t2
-                t_last, at_last = self.macro_step(t, t1, first_recent, n_next, t2, at_t)
-                if at_last is not None:
-                    t, at_t = t_last, at_last
+                self.macro_step(t, t1, first_recent, n_next, t2)
                 self.h_ladder = macro
             elif st.na == self.n and t >= sched.print_end:
                 # nothing fast any more and the network fixed: growing steps to the end
@@ -792,7 +785,6 @@ class _Multirate:
                 if grow:
                     self.h_ladder = min(IMPLICIT_GROWTH * h_ladder, ladder_cap)
                 t_end = t1
-            self.prev_t, self.prev_T = t, at_t
             self.t = t_end
 
     def _pair_end(
