@@ -453,6 +453,42 @@ def test_state_lines_between_moves_change_no_geometry(ms, relative_e, relative_x
     assert b.metadata["plate_temperature_K"] == pytest.approx(338.15 if hot else 333.15)
 
 
+@settings(max_examples=40, deadline=None)
+@given(moves, st.booleans(), st.booleans(), st.lists(st.integers(0, 39), min_size=1, max_size=6))
+def test_an_e_only_g92_between_moves_is_a_reset_of_e_alone(ms, relative_e, relative_xyz, at):
+    """Slicers reset E (``G92 E0``) at every layer: the reader takes it inside the run of
+    moves around it. Rebasing the absolute E values after each reset (or, in relative E,
+    nothing) gives the moves, volumes and times of the program without resets."""
+    head = ["G21", "G91" if relative_xyz else "G90", "M83" if relative_e else "M82", "G92 E0"]
+    head += ["G1 Z0.2 F3000"]
+    plain, reset, e, base, pos = [], [], 0.0, 0.0, np.zeros(2)
+    at = {a % len(ms) for a in at}
+    for k, (ext, x, y, de, f) in enumerate(ms):
+        if k in at:
+            reset.append("G92 E0" if k % 2 else "G92 E0 ; reset")
+            base = e
+        xy = np.array([x, y]) - pos if relative_xyz else np.array([x, y])
+        pos = np.array([x, y])
+        words = f"G1 X{xy[0]:.4f} Y{xy[1]:.4f} F{f}"
+        e = round(e + de, 5) if ext else e
+        if ext:
+            plain.append(words + f" E{de if relative_e else e}")
+            reset.append(words + f" E{de if relative_e else round(e - base, 5)}")
+        else:
+            plain.append(words)
+            reset.append(words)
+    texts = ("\n".join(head + body) + "\n" + END for body in (plain, reset))
+    try:
+        a, _ = read(next(texts))
+    except gd.GcodeError:
+        with pytest.raises(gd.GcodeError):
+            read(next(texts))
+        return
+    b, _ = read(next(texts))
+    assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.time, b.time)
+    assert np.allclose(a.volume, b.volume, rtol=0, atol=2e-5 * AREA * 1e-9)
+
+
 LAYERS = "".join(
     f"G1 Z{0.2 * k:.1f} F600\nG1 X0 Y{k} F1200\nG1 X20 E0.7\nG1 Y{k + 0.4}\nG1 X0 E0.7\n"
     for k in range(1, 6)

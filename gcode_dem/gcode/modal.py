@@ -17,9 +17,11 @@ from ..parameters import Parameters
 from .codes import AXES, STATE_COMMANDS, Lines, codes_of
 
 #: The commands that change how coordinates are read (units, absolute or relative, offsets,
-#: homing): the moves on either side of one are computed apart.
+#: homing): the moves on either side of one are computed apart. (A ``G92`` of E alone,
+#: which slicers write at every layer, is a reset inside the moves' E instead.)
 POSITIONAL = ("G20", "G21", "G28", "G90", "G91", "G92", "M82", "M83")
 POSITIONAL_CODES = codes_of(" ".join(POSITIONAL))
+_G92 = int(codes_of("G92")[0])
 
 
 @dataclass
@@ -64,10 +66,13 @@ class Walk:
         self.accel = {"print": a, "travel": a}
         self.jerk = self.params.junction_speed * 1e3
 
-    def moves(self, idx: np.ndarray, lines: Lines, first_line: int = 0) -> None:
+    def moves(
+        self, idx: np.ndarray, lines: Lines, first_line: int = 0, resets: list | None = None
+    ) -> None:
         """The moves on lines ``idx`` of ``lines``, the piece of the file that starts at
-        line ``first_line``."""
-        chunk = _moves(idx, self.st, lines)
+        line ``first_line``; ``resets``, ``(k, e)`` of E-only ``G92`` lines before the
+        ``k``-th of them (:func:`_moves`)."""
+        chunk = _moves(idx, self.st, lines, resets or [])
         chunk["line"] = idx + first_line
         self.chunks.append(chunk)
         if chunk["arc"].any():
@@ -97,28 +102,33 @@ def walk(lines: Lines, w: Walk, first_line: int = 0) -> Walk:
     file that switches its fan every few rows is still read in long vectorised runs.
     """
     code = lines.code
-    is_tool = lines.letter == ord("T")
     events = np.flatnonzero(lines.is_state)
-    cuts = np.isin(code[events], POSITIONAL_CODES)
+    at = {ch: lines.present[ch][events] for ch in "XYZE"}
+    e_reset = (code[events] == _G92) & at["E"] & ~(at["X"] | at["Y"] | at["Z"])
+    cuts = np.isin(code[events], POSITIONAL_CODES) & ~e_reset
     move_lines = np.flatnonzero(lines.is_move)
-    bounds = np.searchsorted(move_lines, events[cuts])
-    prev, k_cut = 0, 0
-    for ev, cut in zip(events.tolist(), cuts.tolist(), strict=True):
-        if cut:
-            b = int(bounds[k_cut])
-            k_cut += 1
-            if b > prev:
-                w.moves(move_lines[prev:b], lines, first_line)
-                prev = b
-        if is_tool[ev]:
+    position = np.searchsorted(move_lines, events)  # the moves before each state line
+    # (the state lines' words at once: indexing a dozen arrays per line was most of a line)
+    words_of = np.column_stack([lines.words[ch][events] for ch in AXES]).tolist()
+    present_of = np.column_stack([at[ch] for ch in "XYZE"]).tolist()
+    skip = lines.letter[events] == ord("T")
+    prev, resets = 0, []
+    for k, ev in enumerate(events.tolist()):
+        b = int(position[k])
+        if cuts[k] and b > prev:
+            w.moves(move_lines[prev:b], lines, first_line, resets)
+            prev, resets = b, []
+        if e_reset[k] and b > prev:  # (moves before it wait for the segment: a reset in it)
+            e = words_of[k][AXES.index("E")]
+            resets.append((b - prev, 0.0 if math.isnan(e) else e))
             continue
-        handler = HANDLERS.get(STATE_COMMANDS[int(code[ev])])
+        handler = None if skip[k] else HANDLERS.get(STATE_COMMANDS[int(code[ev])])
         if handler is not None:
-            words = {ch: lines.words[ch][ev] for ch in AXES}
-            present = {ch: lines.present[ch][ev] for ch in "XYZE"}
+            words = dict(zip(AXES, words_of[k], strict=True))
+            present = dict(zip("XYZE", present_of[k], strict=True))
             handler(w, words, present, ev + first_line)
     if len(move_lines) > prev:
-        w.moves(move_lines[prev:], lines, first_line)
+        w.moves(move_lines[prev:], lines, first_line, resets)
     return w
 
 
@@ -264,8 +274,11 @@ def _ffill(values: np.ndarray, initial: float) -> np.ndarray:
     return np.where(idx >= 0, values[np.maximum(idx, 0)], initial)
 
 
-def _moves(idx: np.ndarray, st: ModalState, lines: Lines) -> dict[str, np.ndarray]:
-    """Moves on lines ``idx`` (same modal state), updating ``st``."""
+def _moves(
+    idx: np.ndarray, st: ModalState, lines: Lines, resets: list[tuple[int, float]]
+) -> dict[str, np.ndarray]:
+    """Moves on lines ``idx`` (same modal state), updating ``st``; ``resets`` are E-only
+    ``G92`` lines, ``(k, e)``: the logical E is ``e`` from the ``k``-th move on."""
     X, Y, Z, E, F = (lines.words[c] for c in "XYZEF")
     n = len(idx)
     end = np.empty((n, 3))
@@ -277,12 +290,21 @@ def _moves(idx: np.ndarray, st: ModalState, lines: Lines) -> dict[str, np.ndarra
     start = np.concatenate([st.pos[None, :], end[:-1]])
     ev = E[idx]
     if st.abs_e:
-        e_log = _ffill(ev, st.e_logical)
+        # each reset as a value of its own in the E column, dropped after the differences
+        at = np.array([k for k, _ in resets], np.int64)
+        col = np.insert(ev, at, [e for _, e in resets]) if resets else ev
+        e_log = _ffill(col, st.e_logical)
         de = np.diff(np.concatenate([[st.e_logical], e_log])) * st.scale
+        if resets:
+            de = np.delete(de, at + np.arange(len(at)))
         st.e_logical = float(e_log[-1])
     else:
         de = np.nan_to_num(ev) * st.scale
-        st.e_logical += float(np.nansum(ev))  # the position G90/M82 continue from
+        if resets:  # (the position G90/M82 continue from)
+            k, e = resets[-1]
+            st.e_logical = e + float(np.nansum(ev[k:]))
+        else:
+            st.e_logical += float(np.nansum(ev))
     feed = _ffill(F[idx] * st.scale / 60.0, st.feed)
     st.feed = float(feed[-1])
     st.pos = end[-1].copy()
