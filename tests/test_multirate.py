@@ -198,3 +198,30 @@ def test_paired_macro_steps_share_the_fast_set_and_keep_the_accuracy(monkeypatch
         assert paired <= alone + extra, (name, paired, alone)
     # (one pair apart, the frames differ: not the same run)
     assert np.nanmax(np.abs(runs[True].temperature.values - runs[False].temperature.values)) > 0
+
+
+def test_the_held_heap_keeps_a_big_parts_temporaries_mapped():
+    """Inside ``heap.held()`` the megabyte temporaries a step drops are not given back:
+    the next step's fault no pages in (outside, each round of them faults them all in
+    again); after it glibc's thresholds are back and the heap is returned."""
+    import resource
+
+    from gcode_dem.stepping import heap
+
+    def faults() -> list[int]:
+        out = []
+        for _ in range(3):
+            before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+            blocks = [np.ones(1 << 20) for _ in range(40)]  # 40 x 8 MiB, touched
+            del blocks
+            out.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+        return out
+
+    with heap.held() as active:
+        if not active:
+            pytest.skip("not glibc: the heap is the platform's own")
+        inside = faults()
+    outside = faults()
+    assert max(inside[1:]) < 0.01 * min(outside), (inside, outside)
+    with heap.held(False) as active:
+        assert not active

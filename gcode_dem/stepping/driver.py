@@ -141,10 +141,14 @@ class Run:
         fluxes of each step, so it closes to round-off) and the number of steps taken."""
         from threadpoolctl import threadpool_limits
 
+        from . import heap
+
         # BLAS on one thread: its dot products over the slow set (> 10,000 elements) went to
         # both cores and the idle thread spun, a third of the CPU time for nothing, and the
-        # frames' writer thread needs that core (docs/performance.md)
-        with threadpool_limits(limits=1, user_api="blas"):
+        # frames' writer thread needs that core (docs/performance.md); a big part's
+        # temporaries on a heap that is not given back between steps (heap.py)
+        big = self.problem.n >= self.problem.params.compiled_min_elements
+        with threadpool_limits(limits=1, user_api="blas"), heap.held(big):
             return self._run()
 
     def _run(self) -> tuple[EnergyBalance, int]:
