@@ -10,6 +10,8 @@ H / 0.25 s top steps. Against TR-BDF2 at 5 ms for the whole column, every second
 - ``predicted``: as multirate couples its fast and slow sets, the top first, seeing the
   bulk's interface value along its change over the last span continued, then the bulk
   seeing the top's mean, the energy they disagree on put into the top's interface element;
+- ``deferred``: the same, that energy paid into the top's interface element as a source
+  spread over the next span instead of at once;
 - ``implicit-1`` / ``implicit-2``: the same flux on both sides (conservative), solved by
   passes over the top until the bulk's interface value settles: the top sees the bulk's end
   value (backward-Euler bulk) or its linear interpolant (trapezoidal bulk).
@@ -81,6 +83,7 @@ def two_level(
     m = round(H / H_TOP)
     T, t, na, out, passes, owed = np.zeros(N), 0.0, 0, {}, [], np.zeros(N)
     last_start = None  # (predicted) the column at the last span's start
+    owed_top = 0.0  # (deferred) energy owed to the top's interface element, J
     while t < END - 1e-9:
         tc, na = t, deposit(T, na, t)
         nbulk = max(0, int(np.searchsorted(DEP, tc - AGE, side="left")) - RINGS)
@@ -89,17 +92,19 @@ def two_level(
         T0, na0 = T.copy(), na
         b0 = T0[nbulk - 1] if nbulk else 0.0
         b_end, last = b0, None
-        if coupling == "predicted" and nbulk and last_start is not None:
+        if coupling in ("predicted", "deferred") and nbulk and last_start is not None:
             b_end = 2 * b0 - last_start[nbulk - 1]
         for done in range(1, 61):  # noqa: B007 - the passes taken, read after the loop
             T[:], na, s_int, frames = T0, na0, 0.0, {}
             for k in range(m):
                 na = deposit(T, na, tc + k * H_TOP)
                 f = forcing(na)[nbulk:].copy()
+                if coupling == "deferred" and nbulk:
+                    f[0] += owed_top / H
                 if nbulk:  # the bulk's interface value the top sees over this step
                     mid = (k + 0.5) / m
                     # (lagged: one pass, b_end is still b0, the last value)
-                    ramp = coupling in ("implicit-2", "predicted")
+                    ramp = coupling in ("implicit-2", "predicted", "deferred")
                     f[0] += K * (b0 + mid * (b_end - b0) if ramp else b_end)
                 xm, xe = trbdf2(laplacian(na)[nbulk:, nbulk:], f, T[nbulk:na], H_TOP)
                 if nbulk:
@@ -121,6 +126,11 @@ def two_level(
                 )
             elif coupling == "implicit-1":  # backward Euler: its flux is the top's
                 xb = spla.spsolve((sp.diags(cap / H) + Lb).tocsc(), cap / H * T0[:nbulk] + fb)
+            elif coupling == "deferred":  # TR-BDF2, the disagreement paid over the next span
+                xmb, xb = trbdf2(Lb, fb, T0[:nbulk], H)
+                took = K * s_int - H * K * (Q0 * (T0[nbulk - 1] + xmb[-1]) + Q1 * xb[-1])
+                owed_top = K * (s_int - H * 0.5 * (b0 + b_end)) - took
+                break
             elif coupling == "predicted":  # TR-BDF2, the disagreement put into the top
                 xmb, xb = trbdf2(Lb, fb, T0[:nbulk], H)
                 took = K * s_int - H * K * (Q0 * (T0[nbulk - 1] + xmb[-1]) + Q1 * xb[-1])
@@ -163,6 +173,7 @@ def main() -> None:
     for coupling, secant in (
         ("lagged", False),
         ("predicted", False),
+        ("deferred", False),
         ("implicit-1", False),
         ("implicit-2", False),
         ("implicit-2", True),
