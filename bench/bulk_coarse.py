@@ -16,6 +16,7 @@ import sys
 
 import numpy as np
 import scipy.sparse as sp
+from local_cg import jacobi_cg  # (bench/, beside this script)
 
 import gcode_dem as gd
 from gcode_dem.stepping import multirate
@@ -55,17 +56,10 @@ def capture(layers: int, rows: int, columns: int, targets: list[float]) -> tuple
 
 
 def pcg(A: sp.csr_array, b: np.ndarray, x: np.ndarray, rtol: float = 1e-7) -> tuple:
-    """Jacobi-preconditioned CG to ``||r|| < rtol ||b||``: ``(x, products)``."""
-    inv, r = 1.0 / A.diagonal(), b - A @ x
-    p, rho_prev, products, bnorm = None, 0.0, 1, np.linalg.norm(b)
-    while np.linalg.norm(r) >= rtol * bnorm:
-        z = inv * r
-        rho = r @ z
-        p = z if p is None else z + rho / rho_prev * p
-        q = A @ p
-        alpha = rho / (p @ q)
-        x, r, rho_prev, products = x + alpha * p, r - alpha * q, rho, products + 1
-    return x, products
+    """Jacobi-preconditioned CG to ``||r|| < rtol ||b||``: ``(x, products)`` (the start
+    residual's one)."""
+    x, iterations = jacobi_cg(A, b, x, rtol * np.linalg.norm(b))
+    return x, iterations + 1
 
 
 def main(argv: list[str]) -> None:
