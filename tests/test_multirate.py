@@ -202,8 +202,8 @@ def test_paired_macro_steps_share_the_fast_set_and_keep_the_accuracy(monkeypatch
 
 def test_the_held_heap_keeps_a_big_parts_temporaries_mapped():
     """Inside ``heap.held()`` the megabyte temporaries a step drops are not given back:
-    the next step's fault no pages in (outside, each round of them faults them all in
-    again); after it glibc's thresholds are back and the heap is returned."""
+    the next round of them faults no page in; outside it (glibc's thresholds back) each
+    round faults them all in again."""
     import resource
 
     from gcode_dem.stepping import heap

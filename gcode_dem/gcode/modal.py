@@ -22,6 +22,7 @@ from .codes import AXES, STATE_COMMANDS, Lines, codes_of
 POSITIONAL = ("G20", "G21", "G28", "G90", "G91", "G92", "M82", "M83")
 POSITIONAL_CODES = codes_of(" ".join(POSITIONAL))
 _G92 = int(codes_of("G92")[0])
+_E = AXES.index("E")  # (E's column of the state lines' words)
 
 
 @dataclass
@@ -67,12 +68,12 @@ class Walk:
         self.jerk = self.params.junction_speed * 1e3
 
     def moves(
-        self, idx: np.ndarray, lines: Lines, first_line: int = 0, resets: list | None = None
+        self, idx: np.ndarray, lines: Lines, first_line: int = 0, resets: tuple | list = ()
     ) -> None:
         """The moves on lines ``idx`` of ``lines``, the piece of the file that starts at
         line ``first_line``; ``resets``, ``(k, e)`` of E-only ``G92`` lines before the
         ``k``-th of them (:func:`_moves`)."""
-        chunk = _moves(idx, self.st, lines, resets or [])
+        chunk = _moves(idx, self.st, lines, resets)
         chunk["line"] = idx + first_line
         self.chunks.append(chunk)
         if chunk["arc"].any():
@@ -119,7 +120,7 @@ def walk(lines: Lines, w: Walk, first_line: int = 0) -> Walk:
             w.moves(move_lines[prev:b], lines, first_line, resets)
             prev, resets = b, []
         if e_reset[k] and b > prev:  # (moves before it wait for the segment: a reset in it)
-            e = words_of[k][AXES.index("E")]
+            e = words_of[k][_E]
             resets.append((b - prev, 0.0 if math.isnan(e) else e))
             continue
         handler = None if skip[k] else HANDLERS.get(STATE_COMMANDS[int(code[ev])])
@@ -275,7 +276,7 @@ def _ffill(values: np.ndarray, initial: float) -> np.ndarray:
 
 
 def _moves(
-    idx: np.ndarray, st: ModalState, lines: Lines, resets: list[tuple[int, float]]
+    idx: np.ndarray, st: ModalState, lines: Lines, resets: tuple | list
 ) -> dict[str, np.ndarray]:
     """Moves on lines ``idx`` (same modal state), updating ``st``; ``resets`` are E-only
     ``G92`` lines, ``(k, e)``: the logical E is ``e`` from the ``k``-th move on."""
@@ -292,11 +293,10 @@ def _moves(
     if st.abs_e:
         # each reset as a value of its own in the E column, dropped after the differences
         at = np.array([k for k, _ in resets], np.int64)
-        col = np.insert(ev, at, [e for _, e in resets]) if resets else ev
+        col = np.insert(ev, at, [e for _, e in resets])
         e_log = _ffill(col, st.e_logical)
         de = np.diff(np.concatenate([[st.e_logical], e_log])) * st.scale
-        if resets:
-            de = np.delete(de, at + np.arange(len(at)))
+        de = np.delete(de, at + np.arange(len(at)))
         st.e_logical = float(e_log[-1])
     else:
         de = np.nan_to_num(ev) * st.scale

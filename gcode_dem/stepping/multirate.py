@@ -765,10 +765,10 @@ class _Multirate:
             n_next = int(np.searchsorted(self.dep_time, t1 - eps, side="left"))
             t_end = t1
             if n_next > first_recent:
-                t2, n_pair = self._pair_end(t, t1, next_hard, n_next)
-                if t2 is not None:
-                    n_next, t_end = n_pair, t2
-                self.macro_step(t, t1, first_recent, n_next, t2)
+                pair = self._pair_end(t, t1, next_hard)
+                if pair is not None:
+                    t_end, n_next = pair
+                self.macro_step(t, t1, first_recent, n_next, None if pair is None else t_end)
                 self.h_ladder = macro
             elif st.na == self.n and t >= sched.print_end:
                 # nothing fast any more and the network fixed: growing steps to the end
@@ -787,26 +787,24 @@ class _Multirate:
                 t_end = t1
             self.t = t_end
 
-    def _pair_end(
-        self, t: float, t1: float, next_hard: float, n_next: int
-    ) -> tuple[float | None, int]:
+    def _pair_end(self, t: float, t1: float, next_hard: float) -> tuple[float, int] | None:
         """The end of a second macro step that shares the fast set of ``[t, t1]``, and the
         elements deposited by then, if there is one (None): two full macro steps, before
         the next hard time (the driver would not shorten the second), both printing with
         something fast (``PAIRED_STEPS``)."""
         macro, eps = self.macro, EVENT_RESOLUTION
         if not PAIRED_STEPS or t1 != t + macro or t + 2.5 * macro >= next_hard:
-            return None, n_next
+            return None
         t2 = t1 + macro
         if t2 > self.schedule.print_end - eps:
             # after the print the fast set only shrinks, and a pair holds its first step's
             # set: elements leave it in batches of two steps, and the just-slow ones' frames
             # (the exposed top, 4.5 s old) were 0.30 K off the fine reference instead of
             # 0.15 K (tests/test_multirate.py's paired test; docs/performance.md)
-            return None, n_next
+            return None
         first_recent = int(np.searchsorted(self.dep_time, t1 - self.hot_window, side="left"))
         n_pair = int(np.searchsorted(self.dep_time, t2 - eps, side="left"))
-        return (t2, n_pair) if n_pair > first_recent else (None, n_next)
+        return (t2, n_pair) if n_pair > first_recent else None
 
     _RUN_STATE = ("t", "h_ladder", "prev_t", "prev_T", "prev_quad")
 
