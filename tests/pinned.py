@@ -30,7 +30,12 @@ to 2.3 ms; and when multirate's macro steps went in pairs sharing one fast set, 
 record stepped once a pair (``PAIRED_STEPS``): the multirate cases' bond times by up to
 0.04 s, healing by up to 7e-4, reheat peaks by up to 27 K; against Euler at 0.5 ms the Prusa
 sample's frames 0.221 -> 0.226 K off, its reheat peaks 26.75 -> 0.053 K, its bond times
-0.012 -> 0.042 s, the Bambu Studio sample's healing 0.0026 as before)."""
+0.012 -> 0.042 s, the Bambu Studio sample's healing 0.0026 as before; and when multirate's
+slow step was solved together with the fast set's linear response to the slow side's
+departure from its prediction (``JOINT_COUPLING``): the multirate cases' frames by up to
+0.28 K, bond times by up to 0.03 s, reheat peaks by up to 6.7 K; against Euler at 0.5 ms
+the Prusa sample's frames 0.226 -> 0.221 K, its bond times 0.0419 -> 0.0424 s, the
+24,500-element block's frames 0.360 -> 0.182 K off Heun at a fortieth of the limit)."""
 
 from __future__ import annotations
 

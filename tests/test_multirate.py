@@ -200,6 +200,34 @@ def test_paired_macro_steps_share_the_fast_set_and_keep_the_accuracy(monkeypatch
     assert np.nanmax(np.abs(runs[True].temperature.values - runs[False].temperature.values)) > 0
 
 
+def test_the_joint_solve_is_a_linearised_second_coupling_pass(monkeypatch):
+    """The slow step solved with the fast set's linear response to the slow side's
+    departure from its prediction lands where the fast set re-stepped along the slow
+    set's new trajectory (two passes) lands, for one pass's work: about six times nearer
+    it than the fast rows held in the solve, as near the reference, the energy closed."""
+    from gcode_dem.stepping import multirate
+
+    tp = gd.rectangle(6, 10, 12)
+    runs = {}
+    for joint in (False, True):
+        monkeypatch.setattr(multirate, "JOINT_COUPLING", joint)
+        runs[joint] = gd.simulate(tp, gd.Parameters(method="multirate"))
+        assert runs[joint].attrs["energy_balance_relative_error"] < 1e-10
+    two = gd.simulate(tp, gd.Parameters(method="multirate", multirate_passes=2))
+    ref = gd.simulate(tp, gd.Parameters(method="heun+trbdf2"))
+
+    def off(a, b) -> float:  # noqa: ANN001
+        return float(np.nanmax(np.abs(a.temperature.values - b.temperature.values)))
+
+    assert off(runs[True], two) < 0.03 < 0.1 < off(runs[False], two)
+    assert off(runs[True], ref) <= off(two, ref) + 0.005 < off(runs[False], ref)
+    bonds = (
+        np.abs(r.contact_bond_time.values - two.contact_bond_time.values) for r in runs.values()
+    )
+    held, joint = (float(np.nanmax(b)) for b in bonds)
+    assert joint < 0.2 * held
+
+
 def test_the_held_heap_keeps_a_big_parts_temporaries_mapped():
     """Inside ``heap.held()`` the megabyte temporaries a step drops are not given back:
     the next round of them faults no page in; outside it (glibc's thresholds back) each

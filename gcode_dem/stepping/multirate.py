@@ -13,16 +13,20 @@ the size of the part. Method ``"multirate"`` cuts the print into macro steps of
    explicit step, depositions at their own times, as in ``"heun+trbdf2"``. It sees the rest
    (the *slow set* S) along a predicted trajectory.
 2. S takes one TR-BDF2 step (implicit: Jacobi-preconditioned conjugate gradients over the
-   deposited elements, F's rows held), seeing F through values whose TR-BDF2 quadrature is
-   the exact time integral of F's temperatures over each stage.
+   deposited elements), seeing F through values whose TR-BDF2 quadrature is the exact
+   time integral of F's temperatures over each stage.
 3. F sees S along S's trajectory of the last macro step continued (its quadratic through
-   the TR-BDF2 values; the secant for elements that were fast then). With
-   ``multirate_passes = 2`` steps 1-2 run twice, the second time along the quadratic
-   through S's first TR-BDF2 values.
-4. The energy F sent across the F-S contacts (against the prediction) and the energy S
-   took in (by its quadrature) differ slightly; the difference goes back to the F
-   elements of those contacts ("refluxing", as in adaptive mesh refinement, Berger &
-   Colella 1989), so the exchange is exactly conservative.
+   the TR-BDF2 values; the secant for elements that were fast then). Where S departs from
+   that prediction, F's response to the departure is linear: S's TR-BDF2 step is solved
+   together with it, F's rows deposited before the step taking the response as their
+   unknowns (``JOINT_COUPLING``), and F's values are corrected by it. With
+   ``multirate_passes = 2`` F's rows are held in the solve instead and steps 1-2 run
+   twice, the second time along the quadratic through S's first TR-BDF2 values.
+4. The energy F sent across the F-S contacts (against the prediction and, through the
+   response, against S's own values) and the energy S took in (by its quadrature) differ
+   slightly; the difference goes back to the F elements of those contacts ("refluxing",
+   as in adaptive mesh refinement, Berger & Colella 1989), so the exchange is exactly
+   conservative.
 
 Where two full macro steps fit before the next hard time they go in a pair that shares F
 (built for the depositions of both): its record is taken once and put back once, and the
@@ -96,6 +100,11 @@ HEAL_SPAN = 1.0
 #: boundaries) where two full macro steps fit before the next hard time
 #: (docs/performance.md).
 PAIRED_STEPS = True
+#: The slow set's step solved together with the fast set's linear response to the slow
+#: side's departure from its prediction (:meth:`_Multirate._joint_step`): the
+#: 24,500-element block's frames 0.18 K off the fine reference instead of 0.36 K, for the
+#: same work (docs/performance.md).
+JOINT_COUPLING = True
 
 
 class _Rows:
@@ -490,17 +499,25 @@ class _Multirate:
         k_sums = -0.5 * (st.diag[:na] - st.gp[:na] - st.air(na))
         if to_fast is not None:
             k_sums += 0.5 * to_fast
+        return self._solver(st.diag, k_sums, fast_rows, self._local_rows(na, fast_rows))
 
-        compiled = self.compiled
-        local = self._local_rows(na, fast_rows)
+    def joint_solver(self, diag: np.ndarray, k_sums: np.ndarray, fast: np.ndarray) -> Callable:
+        """As :meth:`cg_solver` with no row held: the diagonal ``diag`` and column sums
+        ``coef + k_sums`` (length ``na``), the local first pass on the rows ``fast`` and
+        those around them."""
+        local = self._local_rows(len(diag), fast, True)
+        return self._solver(diag, k_sums, np.zeros(0, np.int64), local)
+
+    def _solver(
+        self, diag: np.ndarray, k_sums: np.ndarray, fast_rows: np.ndarray, local: LocalRows | None
+    ) -> Callable:
+        na, compiled = len(k_sums), self.compiled
 
         def solve(h: float, rhs: np.ndarray, guess: np.ndarray) -> np.ndarray:
             if compiled is not None:  # (the same arithmetic in one pass)
-                coef, b, sums = compiled.slow_system(
-                    self.capacity, st.diag, h, k_sums, rhs, fast_rows
-                )
+                coef, b, sums = compiled.slow_system(self.capacity, diag, h, k_sums, rhs, fast_rows)
             else:
-                coef = self.capacity[:na] / h + 0.5 * st.diag[:na]
+                coef = self.capacity[:na] / h + 0.5 * diag[:na]
                 b, sums = rhs.copy(), coef + k_sums
                 b[fast_rows], sums[fast_rows] = 0.0, 0.0
             return jacobi_cg(
@@ -518,14 +535,18 @@ class _Multirate:
 
         return solve
 
-    def _local_rows(self, na: int, held: np.ndarray) -> LocalRows | None:
-        """The slow rows around the held (fast) ones that the solves take first."""
+    def _local_rows(self, na: int, held: np.ndarray, with_seeds: bool = False) -> LocalRows | None:
+        """The slow rows around the held (fast) ones that the solves take first (and those
+        rows too, ``with_seeds``: they are free)."""
         if not len(held):
             return None
         find = rings_around if self.compiled is None else self.compiled.rings_around
         rows, touched = find(self.K, held, LOCAL_RINGS, na, self.in_set)
         if not len(rows) or 3 * len(touched) > na:
             return None
+        if with_seeds:
+            rows = unique_sorted(np.concatenate([rows, held]))
+            touched = unique_sorted(np.concatenate([touched, held]))
         return LocalRows(self.half_k, rows, touched, self.local_pad)
 
     def slow_step(
@@ -561,6 +582,57 @@ class _Multirate:
         )
         self.st.lost_air += lost
         self.st.from_plate += gained
+        return x_mid, x_end
+
+    def _joint_step(
+        self,
+        fs: _FastSet,
+        t0: float,
+        h: float,
+        slow: np.ndarray,
+        flux0: np.ndarray,
+        run: _Pass,
+        pred: tuple[np.ndarray, np.ndarray],
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The slow set's TR-BDF2 step solved together with the fast set's linear response
+        to the slow side's departure from the prediction ``pred`` (the slow values
+        predicted at the two stages): on the fast rows deposited at ``t0`` the unknowns are
+        that response, ``d`` (0 at ``t0``), with ``C dd/dt = (K - D) [d, T_S] - K_FS
+        T_S,pred``, the conductances and air of ``t0`` (the elements deposited in the step
+        add to the explicit pass only). Returns the stages' values: the slow rows'
+        temperatures and the fast rows' ``d``; books both sides' air and plate."""
+        st, na0, n_old = self.st, len(flux0), fs.n_old
+        old = fs.index[:n_old]
+        diag = st.diag[:na0].copy()
+        diag[old] = fs.start["diag"][:n_old]
+        air, gp = st.air(na0), st.gp[:na0].copy()
+        air0, gp0 = fs.start["air"][:n_old], fs.start["gp"][:n_old]
+        air[old], gp[old] = air0, gp0
+        k_sums = -0.5 * (diag - gp - air)
+        air[old], gp[old] = 0.0, 0.0  # (the response has no source of its own)
+        T0, f0 = st.T[:na0].copy(), flux0.copy()
+        T0[old], f0[old] = 0.0, 0.0
+        extra = fs.slow_view(run, h, na0)
+        row, col, val = fs.fs_row, fs.fs_col, fs.fs_val
+        for src, p in zip(extra, pred, strict=True):
+            src[old] -= np.bincount(row, val * p[col], minlength=fs.m)[:n_old]
+        guess = (pred[0].copy(), pred[1].copy())
+        guess[0][old], guess[1][old] = 0.0, 0.0
+        system = ImplicitSystem(
+            self.capacity[:na0],
+            air,
+            gp,
+            self.t_amb,
+            self.joint_solver(diag, k_sums, old),
+            weight=slow.astype(float),
+            loops=self.loops,
+        )
+        g = TRBDF2_GAMMA * h
+        plate = (self.plate(t0), self.plate(t0 + g), self.plate(t0 + h))
+        x_mid, x_end, lost, gained = trbdf2_step(system, T0, h, plate, f0, extra, guess)
+        mean = TRBDF2_Q0 * h * x_mid[old] + TRBDF2_Q1 * h * x_end[old]
+        self.st.lost_air += lost + float(air0 @ mean)
+        self.st.from_plate += gained - float(gp0 @ mean)
         return x_mid, x_end
 
     def whole_step(self, t0: float, h: float) -> None:
@@ -667,7 +739,9 @@ class _Multirate:
         at_t0 = before[:na0]
         rate, curvature = self._prediction(at_t0, t0)
         fs.record_events(t0, t1)  # deposit this step's elements (global state)
-        solver = self.cg_solver(na0, slow, np.bincount(fs.fs_col, fs.fs_val, minlength=na0))
+        joint = JOINT_COUPLING and self.params.multirate_passes == 1
+        to_fast = None if joint else np.bincount(fs.fs_col, fs.fs_val, minlength=na0)
+        solver = None if to_fast is None else self.cg_solver(na0, slow, to_fast)
         if sub is None and self.record is not None:
             sub = self.record.take(fs.index)
         energy0 = (self.st.lost_air, self.st.from_plate)
@@ -684,6 +758,9 @@ class _Multirate:
         for final in passes:
             self.st.lost_air, self.st.from_plate = energy0
             run = fs.run(t0, t1, rate, curvature, sub if final else None, frame_times)
+            if solver is None:
+                x_mid, x_end = self._joint_step(fs, t0, h, slow, flux0, run, guess)
+                continue
             x_mid, x_end = guess = self.slow_step(
                 t0, h, slow, solver, flux0, fs.slow_view(run, h, na0), guess
             )
@@ -696,6 +773,11 @@ class _Multirate:
         taken = q0 * (at_t0[col] + x_mid[col]) + q1 * x_end[col]
         sent = at_t0[col] * h + rate[col] * (0.5 * h * h) + curvature[col] * run.w2
         tf = run.temperature
+        old = fs.index[: fs.n_old]
+        if joint:  # what the fast side's response saw of the slow side's departure
+            sent += q0 * (x_mid[col] - guess[0][col]) + q1 * (x_end[col] - guess[1][col])
+            d_mid, d_end = x_mid[old], x_end[old]
+            tf[: fs.n_old] += d_end
         tf += np.bincount(fs.fs_row, val * (taken - sent), minlength=fs.m) * fs.w_end
         # frames inside the step: the fast set as stepped, the slow set along its quadratic
         a, b = self.quadratic(at_t0, x_mid, x_end, h)
@@ -705,6 +787,9 @@ class _Multirate:
             shown = np.full(self.n, np.nan)
             shown[:na0] = self.along(at_t0, a, b, s_)  # (the fast rows overwritten next)
             shown[fs.index] = snapshot
+            if joint:  # the fast side's response on its quadratic through 0 at t0
+                da, db = self.quadratic(np.zeros(fs.n_old), d_mid, d_end, h)
+                shown[old] += self.along(np.zeros(fs.n_old), da, db, s_)
             shown[int(np.searchsorted(self.dep_time, tau + eps, side="right")) :] = np.nan
             self.sink.write(float(tau), shown, self.plate(float(tau)))
         T[:na0] = x_end  # (the fast rows, held in the solves, overwritten next)
