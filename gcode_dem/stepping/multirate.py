@@ -593,47 +593,51 @@ class _Multirate:
         flux0: np.ndarray,
         run: _Pass,
         pred: tuple[np.ndarray, np.ndarray],
-    ) -> tuple[np.ndarray, np.ndarray]:
+    ) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]]:
         """The slow set's TR-BDF2 step solved together with the fast set's linear response
         to the slow side's departure from the prediction ``pred`` (the slow values
         predicted at the two stages): on the fast rows deposited at ``t0`` the unknowns are
         that response, ``d`` (0 at ``t0``), with ``C dd/dt = (K - D) [d, T_S] - K_FS
         T_S,pred``, the conductances and air of ``t0`` (the elements deposited in the step
-        add to the explicit pass only). Returns the stages' values: the slow rows'
-        temperatures and the fast rows' ``d``; books both sides' air and plate."""
+        add to the explicit pass only). Returns the stages' values, the slow rows'
+        temperatures and the fast rows' ``d``, and the prediction at the fast-slow
+        contacts' slow ends; books both sides' air and plate. ``flux0``, ``pred`` and the
+        fast rows of the state's temperatures are overwritten (the step's own)."""
         st, na0, n_old = self.st, len(flux0), fs.n_old
         old = fs.index[:n_old]
-        diag = st.diag[:na0].copy()
-        diag[old] = fs.start["diag"][:n_old]
+        row, col, val = fs.fs_row, fs.fs_col, fs.fs_val
+        seen = (pred[0][col], pred[1][col])
+        extra = fs.slow_view(run, h, na0)
+        for src, p in zip(extra, seen, strict=True):
+            src[old] -= np.bincount(row, val * p, minlength=fs.m)[:n_old]
         air, gp = st.air(na0), st.gp[:na0].copy()
         air0, gp0 = fs.start["air"][:n_old], fs.start["gp"][:n_old]
         air[old], gp[old] = air0, gp0
-        k_sums = -0.5 * (diag - gp - air)
+        diag_now = st.diag[old]
+        st.diag[old] = fs.start["diag"][:n_old]  # (back after the solves)
+        k_sums = -0.5 * (st.diag[:na0] - gp - air)
         air[old], gp[old] = 0.0, 0.0  # (the response has no source of its own)
-        T0, f0 = st.T[:na0].copy(), flux0.copy()
-        T0[old], f0[old] = 0.0, 0.0
-        extra = fs.slow_view(run, h, na0)
-        row, col, val = fs.fs_row, fs.fs_col, fs.fs_val
-        for src, p in zip(extra, pred, strict=True):
-            src[old] -= np.bincount(row, val * p[col], minlength=fs.m)[:n_old]
-        guess = (pred[0].copy(), pred[1].copy())
-        guess[0][old], guess[1][old] = 0.0, 0.0
+        T0 = st.T[:na0]
+        T0[old], flux0[old], pred[0][old], pred[1][old] = 0.0, 0.0, 0.0, 0.0
         system = ImplicitSystem(
             self.capacity[:na0],
             air,
             gp,
             self.t_amb,
-            self.joint_solver(diag, k_sums, old),
+            self.joint_solver(st.diag[:na0], k_sums, old),
             weight=slow.astype(float),
             loops=self.loops,
         )
         g = TRBDF2_GAMMA * h
         plate = (self.plate(t0), self.plate(t0 + g), self.plate(t0 + h))
-        x_mid, x_end, lost, gained = trbdf2_step(system, T0, h, plate, f0, extra, guess)
+        try:
+            x_mid, x_end, lost, gained = trbdf2_step(system, T0, h, plate, flux0, extra, pred)
+        finally:
+            st.diag[old] = diag_now
         mean = TRBDF2_Q0 * h * x_mid[old] + TRBDF2_Q1 * h * x_end[old]
         self.st.lost_air += lost + float(air0 @ mean)
         self.st.from_plate += gained - float(gp0 @ mean)
-        return x_mid, x_end
+        return x_mid, x_end, seen
 
     def whole_step(self, t0: float, h: float) -> None:
         """A TR-BDF2 step of every deposited element, nothing being fast: a pause of the
@@ -759,7 +763,7 @@ class _Multirate:
             self.st.lost_air, self.st.from_plate = energy0
             run = fs.run(t0, t1, rate, curvature, sub if final else None, frame_times)
             if solver is None:
-                x_mid, x_end = self._joint_step(fs, t0, h, slow, flux0, run, guess)
+                x_mid, x_end, seen = self._joint_step(fs, t0, h, slow, flux0, run, guess)
                 continue
             x_mid, x_end = guess = self.slow_step(
                 t0, h, slow, solver, flux0, fs.slow_view(run, h, na0), guess
@@ -775,7 +779,7 @@ class _Multirate:
         tf = run.temperature
         old = fs.index[: fs.n_old]
         if joint:  # what the fast side's response saw of the slow side's departure
-            sent += q0 * (x_mid[col] - guess[0][col]) + q1 * (x_end[col] - guess[1][col])
+            sent += q0 * (x_mid[col] - seen[0]) + q1 * (x_end[col] - seen[1])
             d_mid, d_end = x_mid[old], x_end[old]
             tf[: fs.n_old] += d_end
         tf += np.bincount(fs.fs_row, val * (taken - sent), minlength=fs.m) * fs.w_end
