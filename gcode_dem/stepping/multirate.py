@@ -777,11 +777,11 @@ class _Multirate:
         taken = q0 * (at_t0[col] + x_mid[col]) + q1 * x_end[col]
         sent = at_t0[col] * h + rate[col] * (0.5 * h * h) + curvature[col] * run.w2
         tf = run.temperature
-        old = fs.index[: fs.n_old]
+        old, zero = fs.index[: fs.n_old], np.zeros(fs.n_old)
         if joint:  # what the fast side's response saw of the slow side's departure
             sent += q0 * (x_mid[col] - seen[0]) + q1 * (x_end[col] - seen[1])
-            d_mid, d_end = x_mid[old], x_end[old]
-            tf[: fs.n_old] += d_end
+            tf[: fs.n_old] += x_end[old]
+            response = self.quadratic(zero, x_mid[old], x_end[old], h)
         tf += np.bincount(fs.fs_row, val * (taken - sent), minlength=fs.m) * fs.w_end
         # frames inside the step: the fast set as stepped, the slow set along its quadratic
         a, b = self.quadratic(at_t0, x_mid, x_end, h)
@@ -792,11 +792,10 @@ class _Multirate:
             shown[:na0] = self.along(at_t0, a, b, s_)  # (the fast rows overwritten next)
             shown[fs.index] = snapshot
             if joint:  # the fast side's response on its quadratic through 0 at t0
-                da, db = self.quadratic(np.zeros(fs.n_old), d_mid, d_end, h)
-                shown[old] += self.along(np.zeros(fs.n_old), da, db, s_)
+                shown[old] += self.along(zero, *response, s_)
             shown[int(np.searchsorted(self.dep_time, tau + eps, side="right")) :] = np.nan
             self.sink.write(float(tau), shown, self.plate(float(tau)))
-        T[:na0] = x_end  # (the fast rows, held in the solves, overwritten next)
+        T[:na0] = x_end  # (the fast rows overwritten next)
         T[fs.index] = tf
         self.st.steps += run.steps + 1
         self.prev_t, self.prev_T = t0, before
