@@ -276,8 +276,10 @@ class Parameters:
     (docs/performance.md)."""
     multirate_passes: int = param(1, "1", Check("integer", low=1.0, high=2.0))
     """With ``method = "multirate"``: coupling passes of the fast and slow sets per macro
-    step (1: the fast set sees the slow one along the last step's trajectory continued;
-    2: then again along the slow set's first solution)."""
+    step (1: the fast set sees the slow one along the last step's trajectory continued,
+    and the slow set's solve takes the fast set's linear response to where the slow one
+    departs from it; 2: the fast set held in the solve, then stepped again along the slow
+    set's first solution and the slow set solved again)."""
     hot_window: float | None = param(None, "s", up_to(TIMES, optional=True))
     """With ``method = "multirate"``: elements deposited this recently take fine explicit
     steps, s. ``None``: 100 stability limits, at most 4 s (4 s for 0.4 mm elements, 1 s at
