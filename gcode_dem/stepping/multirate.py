@@ -744,6 +744,7 @@ class _Multirate:
         rate, curvature = self._prediction(at_t0, t0)
         fs.record_events(t0, t1)  # deposit this step's elements (global state)
         joint = JOINT_COUPLING and self.params.multirate_passes == 1
+        # (held fast rows: their conductances to the slow ones enter the solver's sums)
         to_fast = None if joint else np.bincount(fs.fs_col, fs.fs_val, minlength=na0)
         solver = None if to_fast is None else self.cg_solver(na0, slow, to_fast)
         if sub is None and self.record is not None:
@@ -762,9 +763,10 @@ class _Multirate:
         for final in passes:
             self.st.lost_air, self.st.from_plate = energy0
             run = fs.run(t0, t1, rate, curvature, sub if final else None, frame_times)
-            if solver is None:
+            if joint:
                 x_mid, x_end, seen = self._joint_step(fs, t0, h, slow, flux0, run, guess)
                 continue
+            assert solver is not None
             x_mid, x_end = guess = self.slow_step(
                 t0, h, slow, solver, flux0, fs.slow_view(run, h, na0), guess
             )
